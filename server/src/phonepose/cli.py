@@ -1,0 +1,222 @@
+"""The ``phonepose`` command line.
+
+``serve`` runs the live server; the other commands print exactly one JSON object (or, for
+``trackers``, one name per line) on stdout and log to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from phonepose import protocol
+from phonepose.core import trackers
+from phonepose.settings import Settings, SettingsError, load_settings
+
+log = logging.getLogger("phonepose")
+
+EXIT_BAD_INPUT = 2
+REPOSITORY = Path(__file__).resolve().parents[3]
+
+
+def _print_json(data: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+# -- serve ---------------------------------------------------------------------------------
+
+
+def _add_serve(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser("serve", help="run the live server (HTTP for the laptop, HTTPS for phones)")
+    for name, field in Settings.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        if field.annotation is bool:
+            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction,
+                                default=None, help=field.description)
+        else:
+            parser.add_argument(flag, dest=name, default=None, help=field.description)
+
+
+def _urls(settings: Settings, lan: list[str]) -> tuple[str, str | None]:
+    http_host = settings.http_host if settings.http_host not in ("0.0.0.0", "") else "127.0.0.1"
+    laptop = f"http://{http_host}:{settings.http_port}/"
+    if not settings.https:
+        return laptop, None
+    host = settings.public_host or (lan[0] if lan else "127.0.0.1")
+    return laptop, f"https://{host}:{settings.https_port}/phone/"
+
+
+class _Server:
+    """A uvicorn server that leaves signal handling to :func:`serve`, which runs two."""
+
+    @staticmethod
+    def make(config: Any) -> Any:
+        import uvicorn
+
+        class Quiet(uvicorn.Server):
+            @contextlib.contextmanager
+            def capture_signals(self) -> Iterator[None]:
+                yield
+
+        return Quiet(config)
+
+
+def serve(settings: Settings) -> int:
+    import uvicorn
+
+    from phonepose.app import create_app
+    from phonepose.netinfo import lan_addresses, terminal_qr
+    from phonepose.tls import ensure_certificate
+
+    lan = lan_addresses()
+    certificate = None
+    if settings.https:
+        hosts = sorted({"127.0.0.1", "localhost", *lan,
+                        *([settings.public_host] if settings.public_host else [])})
+        certificate = ensure_certificate(settings.state_dir, hosts)
+    app = create_app(settings, ca_certificate=certificate.ca if certificate else None)
+    servers = [
+        _Server.make(uvicorn.Config(app, host=settings.http_host, port=settings.http_port,
+                                    log_level=settings.log_level, ws="websockets"))
+    ]
+    if certificate is not None:
+        servers.append(_Server.make(uvicorn.Config(
+            app, host=settings.https_host, port=settings.https_port, log_level=settings.log_level,
+            ws="websockets", lifespan="off", ssl_certfile=str(certificate.certificate),
+            ssl_keyfile=str(certificate.key))))
+
+    laptop, phone = _urls(settings, lan)
+    lines = ["", "phonepose is running.", f"  Laptop viewer:  {laptop}",
+             f"  Phone on this machine: {laptop}phone/"]
+    if phone:
+        lines += [f"  Phone on the same Wi-Fi: {phone}",
+                  f"  (certificate authority for phones: {phone.replace('/phone/', '')}"
+                  "/phonepose-ca.pem)", "", terminal_qr(phone)]
+    else:
+        lines += ["  HTTPS is off: phones on the LAN get no motion events over plain HTTP."]
+    if settings.https and settings.https_host not in ("127.0.0.1", "localhost", "::1"):
+        lines += ["  Anyone on this network can open the phone page and stream to this server."]
+    sys.stderr.write("\n".join(lines) + "\n\n")
+    sys.stderr.flush()
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+
+        def stop() -> None:
+            for server in servers:
+                server.should_exit = True
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop)
+        await asyncio.gather(*(server.serve() for server in servers))
+
+    asyncio.run(main())
+    return 0
+
+
+# -- small commands ------------------------------------------------------------------------
+
+
+def _trackers() -> int:
+    for name in trackers.names():
+        sys.stdout.write(f"{name}\t{trackers.description(name)}\n")
+    return 0
+
+
+def _schema(args: argparse.Namespace) -> int:
+    schema = protocol.json_schema()
+    text = json.dumps(schema, indent=2, sort_keys=True) + "\n"
+    if args.write:
+        target = REPOSITORY / "shared" / "protocol" / "schema.json"
+        target.write_text(text, encoding="utf-8")
+        log.info("wrote %s", target)
+    sys.stdout.write(text)
+    return 0
+
+
+def frame_vectors() -> dict[str, Any]:
+    """Browser-convention test vectors that the Python and TypeScript conversions must match."""
+    import numpy as np
+
+    from phonepose.core import frames
+
+    rng = np.random.default_rng(2026)
+    angles = [(0.0, 0.0, 0.0), (90.0, 0.0, 0.0), (0.0, 90.0, 0.0), (0.0, 0.0, 45.0),
+              (0.0, -90.0, 0.0), (180.0, 45.0, -30.0), (359.9, -179.9, 89.9), (30.0, 60.0, -60.0)]
+    angles += [(float(a), float(b), float(g)) for a, b, g in zip(
+        rng.uniform(0, 360, 24).round(1), rng.uniform(-180, 180, 24).round(1),
+        rng.uniform(-90, 90, 24).round(1), strict=True)]
+    orientation = []
+    for alpha, beta, gamma in angles:
+        q = frames.orientation_from_w3c_angles(alpha, beta, gamma)
+        orientation.append({"alpha": alpha, "beta": beta, "gamma": gamma,
+                            "q": [round(float(v), 15) for v in q]})
+    rates = [(0.0, 0.0, 0.0), (90.0, 0.0, 0.0), (0.0, -45.5, 0.0), (0.0, 0.0, 180.0),
+             (12.3, -4.5, 67.8)]
+    rotation_rate = [{"deg_s": list(r),
+                      "rad_s": [round(float(v), 15) for v in frames.angular_rate_from_w3c(r)]}
+                     for r in rates]
+    return {
+        "about": "deviceorientation alpha/beta/gamma (deg, intrinsic Z-X'-Y'') -> quaternion "
+                 "[w,x,y,z] device->earth, w >= 0; rotationRate alpha/beta/gamma (deg/s, about "
+                 "x/y/z) -> [x,y,z] rad/s. Made by `phonepose vectors --write`.",
+        "orientation": orientation,
+        "rotation_rate": rotation_rate,
+    }
+
+
+def _vectors(args: argparse.Namespace) -> int:
+    text = json.dumps(frame_vectors(), indent=1) + "\n"
+    if args.write:
+        target = REPOSITORY / "shared" / "vectors" / "frames.json"
+        target.write_text(text, encoding="utf-8")
+        log.info("wrote %s", target)
+    sys.stdout.write(text)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="phonepose", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_serve(sub)
+    sub.add_parser("trackers", help="list the trackers, the default first")
+    schema = sub.add_parser("schema", help="print the protocol's JSON Schema")
+    schema.add_argument("--write", action="store_true",
+                        help="also write shared/protocol/schema.json")
+    vectors = sub.add_parser("vectors", help="print the frame-conversion test vectors")
+    vectors.add_argument("--write", action="store_true",
+                         help="also write shared/vectors/frames.json")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    if args.command == "serve":
+        overrides = {name: getattr(args, name) for name in Settings.model_fields}
+        try:
+            settings = load_settings(overrides)
+        except SettingsError as error:
+            sys.stderr.write(f"phonepose: {error}\n")
+            return EXIT_BAD_INPUT
+        return serve(settings)
+    if args.command == "trackers":
+        return _trackers()
+    if args.command == "schema":
+        return _schema(args)
+    if args.command == "vectors":
+        return _vectors(args)
+    return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,70 @@
+"""Orientation fused on the server from the raw gyroscope and accelerometer.
+
+Uses VQF (Laidig & Seel, "VQF: Highly accurate IMU orientation estimation with bias estimation
+and magnetic disturbance rejection", Information Fusion 91, 2023), 6D mode (no magnetometer),
+so the heading starts at zero and drifts only with the residual gyro bias.
+
+VQF assumes a fixed sample time. Browser events jitter and sometimes drop bursts, so each gyro
+sample is scaled by dt / Ts before it is given to VQF: VQF integrates ``gyroscope · Ts`` per
+step, which then equals the true ``gyroscope · dt``, so the integrated angle is exact whatever
+the jitter. The accelerometer filter time constants are only approximately respected under
+jitter; they are seconds long, so that is harmless.
+
+Frames: input device frame (m/s², rad/s); output quaternion [w, x, y, z] device → world, world
+z up with VQF's arbitrary initial heading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import vqf
+
+from phonepose.core.quaternion import Array
+
+NOMINAL_SAMPLE_TIME = 1.0 / 60.0  # s, the browser's usual rate
+MAX_STEP = 1.0  # s; a gap longer than this (a hidden page) is integrated as this long
+
+
+@dataclass(frozen=True)
+class OrientationSettings:
+    sample_time: float = NOMINAL_SAMPLE_TIME  # s, the Ts VQF is built with
+    tau_accelerometer: float = 3.0  # s, VQF's default accelerometer correction time constant
+    rest_bias_estimation: bool = True  # VQF's gyro-bias estimation at rest
+    motion_bias_estimation: bool = True  # VQF's gyro-bias estimation while moving
+
+
+@dataclass(frozen=True)
+class OrientationBlock:
+    orientation: Array  # (N, 4) device → world
+    gyroscope_bias: Array  # (N, 3) rad/s, VQF's estimate after each sample
+    rest: Array  # (N,) bool, VQF's own rest flag
+
+
+class FusedOrientation:
+    """Streaming VQF: feed blocks in order; results do not depend on how they are cut."""
+
+    def __init__(self, settings: OrientationSettings | None = None) -> None:
+        self.settings = settings or OrientationSettings()
+        s = self.settings
+        self._filter = vqf.VQF(s.sample_time, tauAcc=s.tau_accelerometer,
+                               restBiasEstEnabled=s.rest_bias_estimation,
+                               motionBiasEstEnabled=s.motion_bias_estimation)
+        self._last_t: float | None = None
+
+    def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> OrientationBlock:
+        t = np.asarray(t, dtype=np.float64)
+        previous = t[0] if self._last_t is None else self._last_t
+        dt = np.diff(t, prepend=previous)
+        dt = np.clip(dt, 0.0, MAX_STEP)
+        self._last_t = float(t[-1])
+        gyro = np.nan_to_num(np.asarray(gyroscope, dtype=np.float64))
+        scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
+        out = self._filter.updateBatch(scaled, np.ascontiguousarray(accelerometer, np.float64))
+        # The bias VQF estimates is of the scaled rate; at a steady rate that is the true one.
+        return OrientationBlock(
+            orientation=np.asarray(out["quat6D"]),
+            gyroscope_bias=np.asarray(out["bias"]),
+            rest=np.asarray(out["restDetected"], dtype=bool),
+        )

@@ -1,0 +1,204 @@
+"""The one tracker interface that the live path and replay both use.
+
+A tracker is fed :class:`~phonepose.core.samples.Samples` blocks in time order, through
+:meth:`Tracker.update`, and answers with the poses of exactly those samples, plus any
+:class:`Correction` of poses it gave earlier (a smoother that revises a finished move).
+Live, the server calls ``update`` once per phone batch; replay calls it once with every sample
+(or in chunks: the answer must not depend on how the samples were cut, and a test checks it).
+
+Poses are in the tracker's own world frame (z up, yaw as the tracker chose). The start frame
+(see ``core.frames.start_frame_rotation``) is applied outside trackers, by :class:`StartFrame`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from phonepose.core import quaternion as quat
+from phonepose.core.frames import start_frame_rotation
+from phonepose.core.quaternion import Array
+from phonepose.core.samples import Samples
+
+
+@dataclass(frozen=True)
+class Poses:
+    """One pose per sample."""
+
+    t: Array  # (N,) s
+    orientation: Array  # (N, 4) [w, x, y, z] device → world
+    position: Array  # (N, 3) m, world
+    velocity: Array  # (N, 3) m/s, world
+    rest: Array  # (N,) bool, the tracker believes the device is still
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @staticmethod
+    def empty() -> Poses:
+        return Poses(
+            t=np.zeros(0),
+            orientation=np.zeros((0, 4)),
+            position=np.zeros((0, 3)),
+            velocity=np.zeros((0, 3)),
+            rest=np.zeros(0, dtype=bool),
+        )
+
+    @staticmethod
+    def concatenate(blocks: list[Poses]) -> Poses:
+        if not blocks:
+            return Poses.empty()
+        return Poses(
+            t=np.concatenate([b.t for b in blocks]),
+            orientation=np.concatenate([b.orientation for b in blocks]),
+            position=np.concatenate([b.position for b in blocks]),
+            velocity=np.concatenate([b.velocity for b in blocks]),
+            rest=np.concatenate([b.rest for b in blocks]),
+        )
+
+
+@dataclass(frozen=True)
+class Correction:
+    """Replaces every pose from sample ``start`` (index since the trial began) to the last one.
+
+    It is applied after the poses of the update that carries it, so ``start + M`` is the
+    number of poses given so far, that update's included.
+    """
+
+    start: int
+    position: Array  # (M, 3) m, world
+    velocity: Array  # (M, 3) m/s, world
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A move between two rests (indices since the trial began, stop exclusive)."""
+
+    start: int
+    stop: int
+    displacement: Array  # (3,) m, world
+    displacement_sigma: Array  # (3, 3) m², covariance of the displacement; NaN if unknown
+    path_length: float  # m
+
+
+@dataclass(frozen=True)
+class Update:
+    """What a tracker answers to one block of samples."""
+
+    poses: Poses
+    corrections: tuple[Correction, ...] = ()
+    segments: tuple[Segment, ...] = ()
+
+
+class Tracker(ABC):
+    """Base of every tracker; subclasses keep their state between calls to :meth:`update`."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+
+    @property
+    def orientation_source(self) -> str:
+        """Where the orientation comes from: ``os`` or the server's ``fusion``."""
+        return "fusion"
+
+    @abstractmethod
+    def update(self, samples: Samples) -> Update:
+        """Poses of these samples (which follow every sample given before)."""
+
+    def finish(self) -> Update:
+        """The trial ended: final corrections and segments, with no new poses."""
+        return Update(poses=Poses.empty())
+
+
+@dataclass
+class Trajectory:
+    """Poses with every correction applied, and the moves found: the result of a replay."""
+
+    poses: Poses
+    segments: list[Segment]
+
+
+class TrajectoryBuilder:
+    """Collects a tracker's updates into the final trajectory (the same live and in replay)."""
+
+    def __init__(self) -> None:
+        self._blocks: list[Poses] = []
+        self._segments: list[Segment] = []
+        self._corrections: list[Correction] = []
+
+    def add(self, update: Update) -> None:
+        if len(update.poses):
+            self._blocks.append(update.poses)
+        self._corrections.extend(update.corrections)
+        self._segments.extend(update.segments)
+
+    def build(self) -> Trajectory:
+        poses = Poses.concatenate(self._blocks)
+        position = poses.position.copy()
+        velocity = poses.velocity.copy()
+        for correction in self._corrections:
+            stop = correction.start + correction.position.shape[0]
+            position[correction.start : stop] = correction.position
+            velocity[correction.start : stop] = correction.velocity
+        final = Poses(poses.t, poses.orientation, position, velocity, poses.rest)
+        return Trajectory(poses=final, segments=list(self._segments))
+
+
+def run(tracker: Tracker, samples: Samples, *, chunk: int | None = None) -> Trajectory:
+    """Replay: feed every sample (in chunks of ``chunk`` samples, or all at once)."""
+    builder = TrajectoryBuilder()
+    step = len(samples) if chunk is None else chunk
+    for start in range(0, len(samples), max(step, 1)):
+        builder.add(tracker.update(samples.slice(start, start + step)))
+    builder.add(tracker.finish())
+    return builder.build()
+
+
+class StartFrame:
+    """Maps world-frame poses into the start frame, fixed by the first pose it sees."""
+
+    def __init__(self) -> None:
+        self._rotation: Array | None = None
+        self._origin: Array | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self._rotation is not None
+
+    def fix(self, first_orientation: Array, first_position: Array) -> None:
+        self._rotation = start_frame_rotation(first_orientation)
+        self._origin = np.asarray(first_position, dtype=np.float64).copy()
+
+    def orientation(self, orientation_world: Array) -> Array:
+        assert self._rotation is not None
+        return quat.canonical(quat.multiply(self._rotation, orientation_world))
+
+    def position(self, position_world: Array) -> Array:
+        assert self._rotation is not None and self._origin is not None
+        return quat.rotate(self._rotation, np.asarray(position_world) - self._origin)
+
+    def vector(self, vector_world: Array) -> Array:
+        """A free vector (velocity, displacement): rotated, not shifted."""
+        assert self._rotation is not None
+        return quat.rotate(self._rotation, vector_world)
+
+    def covariance(self, covariance_world: Array) -> Array:
+        assert self._rotation is not None
+        r = quat.to_matrix(self._rotation)
+        return r @ covariance_world @ r.T
+
+    def poses(self, poses: Poses) -> Poses:
+        if not self.ready and len(poses):
+            self.fix(poses.orientation[0], poses.position[0])
+        if not len(poses):
+            return poses
+        return Poses(
+            t=poses.t,
+            orientation=self.orientation(poses.orientation),
+            position=self.position(poses.position),
+            velocity=self.vector(poses.velocity),
+            rest=poses.rest,
+        )

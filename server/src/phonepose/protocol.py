@@ -1,0 +1,232 @@
+"""The WebSocket protocol, validated here and nowhere else.
+
+Every message a phone or a viewer sends is parsed by :func:`parse_phone_message` or
+:func:`parse_viewer_message` into a typed model; anything else becomes a
+:class:`ProtocolError` with a stable ``code`` and a plain-language ``message``.
+Inside the server, code trusts these types.
+
+Units on the wire (see ``shared/protocol/README.md`` for the tables):
+- ``t``: seconds, the phone's event timestamp (``event.timeStamp / 1000``), monotonic per page;
+- ``a``: m/s², accelerometer including gravity, device frame (face up reads z ≈ +9.81);
+- ``la``: m/s², the OS's gravity-free acceleration, device frame;
+- ``w``: rad/s, angular rate about device x, y, z;
+- ``q``: the OS orientation, scalar first, rotating device-frame vectors into the earth frame.
+
+The JSON Schema in ``shared/protocol/schema.json`` is generated from these models
+(``phonepose schema``) and a test keeps the committed copy equal to it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+
+PROTOCOL_VERSION = 1
+
+MAX_SAMPLES_PER_BATCH = 1000
+MAX_ABS_ACCELERATION = 2000.0  # m/s², about 200 g: beyond any phone accelerometer's range
+MAX_ABS_ANGULAR_RATE = 200.0  # rad/s, beyond any phone gyroscope's range
+MAX_TIME = 1e9  # s; an event timestamp is time since page load
+
+
+class ProtocolError(Exception):
+    """A message that cannot be accepted; ``code`` is stable, ``message`` is for people."""
+
+    def __init__(self, code: str, message: str, *, seq: int | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.seq = seq
+
+    def to_message(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"type": "error", "code": self.code, "message": self.message}
+        if self.seq is not None:
+            out["seq"] = self.seq
+        return out
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Vector3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Quaternion = Annotated[list[float], Field(min_length=4, max_length=4)]
+Name = Annotated[str, Field(max_length=200)]
+Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
+
+
+def _check_magnitude(values: list[float] | None, limit: float, what: str) -> list[float] | None:
+    if values is None:
+        return None
+    for value in values:
+        if not math.isfinite(value):
+            raise ValueError(f"{what} has a value that is not a finite number")
+        if abs(value) > limit:
+            raise ValueError(f"{what} has |value| > {limit:g}, beyond any phone sensor")
+    return values
+
+
+class Sample(_Message):
+    """One motion event with the latest orientation event (device frame, SI units)."""
+
+    t: float = Field(description="s, event timestamp / 1000, strictly increasing")
+    a: Vector3 = Field(description="m/s², acceleration including gravity, device frame")
+    la: Vector3 | None = Field(default=None, description="m/s², OS linear acceleration")
+    w: Vector3 | None = Field(default=None, description="rad/s, angular rate about x, y, z")
+    q: Quaternion | None = Field(default=None, description="OS orientation [w,x,y,z], device→earth")
+
+    @field_validator("t")
+    @classmethod
+    def _time(cls, value: float) -> float:
+        if not math.isfinite(value) or value < 0.0 or value > MAX_TIME:
+            raise ValueError("t must be a finite time in seconds, 0 <= t <= 1e9")
+        return value
+
+    @field_validator("a", "la")
+    @classmethod
+    def _acceleration(cls, value: list[float] | None) -> list[float] | None:
+        return _check_magnitude(value, MAX_ABS_ACCELERATION, "acceleration")
+
+
+    @field_validator("w")
+    @classmethod
+    def _rate(cls, value: list[float] | None) -> list[float] | None:
+        return _check_magnitude(value, MAX_ABS_ANGULAR_RATE, "angular rate")
+
+    @field_validator("q")
+    @classmethod
+    def _orientation(cls, value: list[float] | None) -> list[float] | None:
+        if value is None:
+            return None
+        if not all(math.isfinite(v) for v in value):
+            raise ValueError("orientation has a value that is not a finite number")
+        norm = math.sqrt(sum(v * v for v in value))
+        if abs(norm - 1.0) > 0.01:
+            raise ValueError(f"orientation quaternion must have unit norm (got {norm:.4f})")
+        return value
+
+
+class Hello(_Message):
+    type: Literal["hello"]
+    protocol: int
+    device_id: Identifier = Field(description="kept by the phone across reloads")
+    user_agent: Annotated[str, Field(max_length=500)] = ""
+    label: Name = ""
+
+
+class TrialStart(_Message):
+    type: Literal["trial_start"]
+    name: Name = ""
+    kind: Literal["trial", "calibration", "measure"] = "trial"
+    tracker: Identifier | None = None
+
+
+class Batch(_Message):
+    type: Literal["batch"]
+    seq: int = Field(ge=0, description="numbered from 0 within a trial, no gaps")
+    samples: Annotated[list[Sample], Field(min_length=1, max_length=MAX_SAMPLES_PER_BATCH)]
+
+    @field_validator("samples")
+    @classmethod
+    def _increasing(cls, samples: list[Sample]) -> list[Sample]:
+        for earlier, later in zip(samples, samples[1:], strict=False):
+            if later.t <= earlier.t:
+                raise ValueError("sample times must increase strictly within a batch")
+        return samples
+
+
+class TrialStop(_Message):
+    type: Literal["trial_stop"]
+
+
+class Ping(_Message):
+    type: Literal["ping"]
+    id: int = 0
+
+
+PhoneMessage = Annotated[Hello | TrialStart | Batch | TrialStop | Ping, Field(discriminator="type")]
+
+
+class Watch(_Message):
+    """A viewer names the phones it wants poses of; an empty list means all it may see."""
+
+    type: Literal["watch"]
+    phone_ids: Annotated[list[Identifier], Field(max_length=100)] = []
+
+
+ViewerMessage = Annotated[Watch | Ping, Field(discriminator="type")]
+
+_phone_adapter: TypeAdapter[Hello | TrialStart | Batch | TrialStop | Ping] = TypeAdapter(
+    PhoneMessage
+)
+_viewer_adapter: TypeAdapter[Watch | Ping] = TypeAdapter(ViewerMessage)
+
+PHONE_TYPES = ("hello", "trial_start", "batch", "trial_stop", "ping")
+VIEWER_TYPES = ("watch", "ping")
+
+
+def _describe(error: ValidationError) -> str:
+    parts = []
+    for item in error.errors()[:3]:
+        where = ".".join(str(p) for p in item["loc"][1:]) or "message"
+        text = str(item["msg"]).removeprefix("Value error, ")
+        parts.append(f"{where}: {text}")
+    return "; ".join(parts)
+
+
+def _decode(text: str | bytes, types: tuple[str, ...]) -> dict[str, Any]:
+    try:
+        data = json.loads(text)
+    except (ValueError, UnicodeDecodeError):
+        raise ProtocolError("bad_json", "the message is not valid JSON") from None
+    if not isinstance(data, dict):
+        raise ProtocolError("bad_message", "a message must be a JSON object")
+    kind = data.get("type")
+    if kind not in types:
+        raise ProtocolError(
+            "unknown_type",
+            f"unknown message type {kind!r}; expected one of {', '.join(types)}",
+            seq=_seq_of(data),
+        )
+    return data
+
+
+def _seq_of(data: dict[str, Any]) -> int | None:
+    seq = data.get("seq")
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
+
+
+def parse_phone_message(text: str | bytes) -> Hello | TrialStart | Batch | TrialStop | Ping:
+    data = _decode(text, PHONE_TYPES)
+    if data["type"] == "hello" and data.get("protocol") != PROTOCOL_VERSION:
+        raise ProtocolError(
+            "protocol_version",
+            f"this server speaks protocol {PROTOCOL_VERSION}, the phone sent "
+            f"{data.get('protocol')!r}; reload the phone page",
+        )
+    try:
+        return _phone_adapter.validate_python(data)
+    except ValidationError as error:
+        raise ProtocolError("invalid", _describe(error), seq=_seq_of(data)) from None
+
+
+def parse_viewer_message(text: str | bytes) -> Watch | Ping:
+    data = _decode(text, VIEWER_TYPES)
+    try:
+        return _viewer_adapter.validate_python(data)
+    except ValidationError as error:
+        raise ProtocolError("invalid", _describe(error)) from None
+
+
+def json_schema() -> dict[str, Any]:
+    """The JSON Schema of every message a client may send, for shared/protocol/schema.json."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "phonepose protocol",
+        "version": PROTOCOL_VERSION,
+        "phone": _phone_adapter.json_schema(),
+        "viewer": _viewer_adapter.json_schema(),
+    }
