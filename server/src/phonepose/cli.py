@@ -85,12 +85,12 @@ def serve(settings: Settings) -> int:
     app = create_app(settings, ca_certificate=certificate.ca if certificate else None)
     servers = [
         _Server.make(uvicorn.Config(app, host=settings.http_host, port=settings.http_port,
-                                    log_level=settings.log_level, ws="websockets"))
+                                    log_level=settings.log_level, ws="websockets-sansio"))
     ]
     if certificate is not None:
         servers.append(_Server.make(uvicorn.Config(
             app, host=settings.https_host, port=settings.https_port, log_level=settings.log_level,
-            ws="websockets", lifespan="off", ssl_certfile=str(certificate.certificate),
+            ws="websockets-sansio", lifespan="off", ssl_certfile=str(certificate.certificate),
             ssl_keyfile=str(certificate.key))))
 
     laptop, phone = _urls(settings, lan)

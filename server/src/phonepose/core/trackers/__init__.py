@@ -13,6 +13,7 @@ import numpy as np
 from phonepose.core.quaternion import Array
 from phonepose.core.trackers.base import Tracker
 from phonepose.core.trackers.seed import SeedSettings, SeedTracker
+from phonepose.core.trackers.strapdown import StrapdownSettings, StrapdownTracker
 
 Factory = Callable[[Array, Array], Tracker]
 
@@ -21,8 +22,31 @@ def _seed(gain: Array, bias: Array) -> Tracker:
     return SeedTracker(SeedSettings(gain=gain, bias=bias))
 
 
+def _strapdown(name: str, **options: object) -> Factory:
+    def factory(gain: Array, bias: Array) -> Tracker:
+        tracker = StrapdownTracker(StrapdownSettings(gain=gain, bias=bias, **options))  # type: ignore[arg-type]
+        tracker.name = name  # type: ignore[misc]
+        return tracker
+
+    return factory
+
+
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
+    "smoother": (
+        "default: VQF orientation from gyro and accelerometer, hand-robust rests, each move "
+        "corrected by a MAP drift model (accelerometer bias, tilt, noise) with 1σ",
+        _strapdown("smoother", orientation="vqf", correction="map"),
+    ),
+    "smoother-os": (
+        "the same with the phone OS's orientation instead of the server's fusion",
+        _strapdown("smoother-os", orientation="os", correction="map"),
+    ),
+    "xio": (
+        "x-io Gait-Tracking style: Fusion AHRS, |linear acceleration| threshold for stationary, "
+        "linear velocity de-drift between stationary periods",
+        _strapdown("xio", orientation="imufusion", correction="linear"),
+    ),
     SeedTracker.name: (SeedTracker.description, _seed),
 }
 

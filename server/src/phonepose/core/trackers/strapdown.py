@@ -1,0 +1,354 @@
+"""Strapdown trackers that use rests: orientation, gravity out, integrate, correct each move.
+
+Shared by the default ``smoother`` (VQF orientation, hand-robust rests, MAP drift removal with
+uncertainty), ``smoother-os`` (the same with the OS orientation, to compare) and ``xio``
+(x-io Fusion AHRS, x-io's acceleration-threshold stationary detection, linear velocity
+de-drift, after github.com/xioTechnologies/Gait-Tracking).
+
+The result is a function of the samples alone, not of how they were cut into blocks:
+- rests are flagged by a detector whose flags depend only on the samples (``core.rest``);
+- the world-frame acceleration offset of a rest is the mean of ``f_world − g z`` over its last
+  ``offset_window`` seconds (start of the next move) or over its first still window (end of the
+  previous move), samples that are fixed when the rest is found;
+- a move runs from the last sample of a rest to the first sample of the next; when the next
+  rest is found, the move is solved (``core.drift``) and a :class:`Correction` replaces every
+  pose since the previous rest began. Live, positions in between are provisional: integrated
+  with the last rest's offset, velocity from zero.
+
+Frames: device frame in; world z up (the orientation's frame) out. SI units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from phonepose.core import quaternion as quat
+from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
+from phonepose.core.orientation import FusedOrientation, OrientationSettings
+from phonepose.core.quaternion import Array
+from phonepose.core.rest import RestDetector, RestSettings, rest_intervals
+from phonepose.core.samples import Samples
+from phonepose.core.trackers.base import Correction, Poses, Segment, Tracker, Update
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class StrapdownSettings:
+    gain: Array = field(default_factory=lambda: np.eye(3))  # accelerometer gain, (3, 3)
+    bias: Array = field(default_factory=lambda: np.zeros(3))  # m/s², device frame
+    orientation: Literal["vqf", "os", "imufusion"] = "vqf"
+    correction: Literal["map", "linear"] = "map"
+    rest: RestSettings = field(default_factory=RestSettings)
+    drift: DriftSettings = field(default_factory=DriftSettings)
+    vqf: OrientationSettings = field(default_factory=OrientationSettings)
+    offset_window: float = 1.0  # s of a rest's end used for the next move's offset
+    edge_margin: float = 0.15  # s trimmed from each end of a rest (the hand leaving/arriving)
+    velocity_gate: float = 0.06  # m/s; a candidate rest reached faster than this is a cruise
+    acceleration_gate: float = 0.15  # m/s², same for its acceleration against the last rest
+    long_rest: float = 1.5  # s; a candidate this long is a rest whatever the gates say
+    # x-io's detector: moving while |f_world − g z| > threshold, held for a margin.
+    xio_threshold: float = 3.0  # m/s²
+    xio_margin: float = 0.1  # s
+
+
+class _Imufusion:
+    """x-io Fusion AHRS, sample by sample with the real dt (it takes deg/s and g)."""
+
+    def __init__(self) -> None:
+        import imufusion
+
+        self._ahrs = imufusion.Ahrs()
+        self._ahrs.set_settings(imufusion.AhrsSettings(
+            sample_rate=60.0, convention=imufusion.CONVENTION_NWU))
+        self._last_t: float | None = None
+
+    def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> Array:
+        out = np.empty((t.shape[0], 4))
+        gyroscope_deg = np.degrees(np.nan_to_num(gyroscope))
+        accelerometer_g = accelerometer / GRAVITY
+        for k in range(t.shape[0]):
+            dt = 0.0 if self._last_t is None else float(t[k] - self._last_t)
+            self._last_t = float(t[k])
+            self._ahrs.set_sample_period(max(dt, 1e-4))
+            self._ahrs.update_no_magnetometer(gyroscope_deg[k], accelerometer_g[k])
+            out[k] = self._ahrs.get_quaternion()
+        return out
+
+
+class _XioRest:
+    """x-io Gait-Tracking's stationary rule: still while |linear acceleration| < threshold."""
+
+    def __init__(self, threshold: float, margin: float) -> None:
+        self.threshold = threshold
+        self.margin = margin
+        self.rest = np.zeros(0, dtype=bool)
+        self._moving_until = -np.inf
+
+    def update(self, t: Array, linear_norm: Array) -> Array:
+        flags = np.empty(t.shape[0], dtype=bool)
+        for k in range(t.shape[0]):
+            if linear_norm[k] > self.threshold:
+                self._moving_until = t[k] + self.margin
+            flags[k] = t[k] > self._moving_until
+        self.rest = np.concatenate([self.rest, flags])
+        return self.rest
+
+
+class StrapdownTracker(Tracker):
+    name = "strapdown"
+    description = "strapdown integration corrected at every rest"
+
+    def __init__(self, settings: StrapdownSettings | None = None) -> None:
+        self.settings = settings or StrapdownSettings()
+        s = self.settings
+        self._vqf = FusedOrientation(s.vqf) if s.orientation == "vqf" else None
+        self._imufusion = _Imufusion() if s.orientation == "imufusion" else None
+        self._detector = RestDetector(s.rest)
+        self._xio_rest = _XioRest(s.xio_threshold, s.xio_margin)
+        # Every sample so far (a trial is minutes: tens of thousands of rows).
+        self._t = np.zeros(0)
+        self._force_world = np.zeros((0, 3))  # m/s², specific force in the world frame
+        self._rotation = np.zeros((0, 3, 3))  # device → world
+        self._speed = np.zeros(0)  # rad/s, |gyroscope|
+        self._position = np.zeros((0, 3))  # m, world: final where settled, else provisional
+        self._velocity = np.zeros((0, 3))
+        self._flags = np.zeros(0, dtype=bool)  # rest flags of every sample so far
+        self._accepted: list[int] = []  # start indices of the rests confirmed so far
+
+    @property
+    def orientation_source(self) -> str:
+        return "os" if self.settings.orientation == "os" else "fusion"
+
+    def _orientation(self, samples: Samples) -> Array:
+        s = self.settings
+        if s.orientation == "os":
+            q = samples.os_orientation
+            if not np.all(np.isfinite(q)):
+                raise ValueError("this tracker needs the OS orientation (os_q* columns)")
+            return quat.normalize(q)
+        if self._imufusion is not None:
+            return self._imufusion.update(samples.t, samples.gyroscope, samples.accelerometer)
+        assert self._vqf is not None
+        return self._vqf.update(samples.t, samples.gyroscope, samples.accelerometer).orientation
+
+    def _rest_flags(self, samples: Samples, force_world: Array) -> Array:
+        """Rest flags of every sample so far, this block's included."""
+        if self.settings.correction == "linear":
+            linear = np.linalg.norm(force_world - GRAVITY * UP, axis=1)
+            return self._xio_rest.update(samples.t, linear)
+        return self._detector.update(samples.t, samples.accelerometer, samples.gyroscope,
+                                     force_world)
+
+    def _offset(self, start: int, stop: int) -> Array:
+        """World acceleration offset over samples [start, stop) of a rest."""
+        return np.asarray(np.mean(self._force_world[start:stop], axis=0) - GRAVITY * UP)
+
+    def _offset_before_move(self, rest_start: int, rest_stop: int) -> Array:
+        """The offset over the last ``offset_window`` s of a rest (fixed once the move starts)."""
+        since = self._t[rest_stop - 1] - self.settings.offset_window
+        start = max(rest_start, int(np.searchsorted(self._t, since, side="left")))
+        return self._offset(start, rest_stop)
+
+    def _offset_after_move(self, rest_start: int) -> Array:
+        """The offset over a rest's first 0.75 window (after the edge trim): samples that exist
+        as soon as the rest can be confirmed, so live and replay use the same ones."""
+        stop = self._first_window_stop(rest_start)
+        return self._offset(rest_start, stop)
+
+    def _first_window_stop(self, rest_start: int) -> int:
+        until = self._t[rest_start] + 0.75 * self.settings.rest.window
+        return max(rest_start + 1, int(np.searchsorted(self._t, until, side="right")))
+
+    def _trim(self, start: int, stop: int) -> tuple[int, int]:
+        """A rest without its edges (the hand leaving or arriving), at least one sample."""
+        margin = self.settings.edge_margin
+        if start > 0:
+            start = min(stop - 1, int(np.searchsorted(self._t, self._t[start] + margin)))
+        stop = max(start + 1, int(np.searchsorted(self._t, self._t[stop - 1] - margin,
+                                                  side="right")))
+        return start, stop
+
+    def update(self, samples: Samples) -> Update:
+        s = self.settings
+        n_before = self._t.shape[0]
+        orientation = self._orientation(samples)
+        rotation = quat.to_matrix(orientation)
+        calibrated = (samples.accelerometer - s.bias) @ s.gain.T
+        force_world = np.einsum("nij,nj->ni", rotation, calibrated)
+        flags = self._rest_flags(samples, force_world)
+        self._t = np.concatenate([self._t, samples.t])
+        self._force_world = np.concatenate([self._force_world, force_world])
+        self._rotation = np.concatenate([self._rotation, rotation])
+        self._speed = np.concatenate(
+            [self._speed, np.linalg.norm(np.nan_to_num(samples.gyroscope), axis=1)]
+        )
+        self._position = np.concatenate([self._position, np.zeros((len(samples), 3))])
+        self._velocity = np.concatenate([self._velocity, np.zeros((len(samples), 3))])
+        self._flags = flags
+        corrections, segments = self._settle()
+        self._tail()
+        n = self._t.shape[0]
+        rest = np.zeros(n, dtype=bool)
+        for start, stop in self._accepted_intervals():
+            rest[start:stop] = True
+        poses = Poses(
+            t=samples.t.copy(),
+            orientation=orientation,
+            position=self._position[n_before:n].copy(),
+            velocity=self._velocity[n_before:n].copy(),
+            rest=rest[n_before:n],
+        )
+        return Update(poses=poses, corrections=tuple(corrections), segments=tuple(segments))
+
+    def finish(self) -> Update:
+        """Final poses of the open end: the last rest held, or the last move integrated."""
+        if self._t.shape[0] == 0:
+            return Update(poses=Poses.empty())
+        start = self._tail()
+        return Update(poses=Poses.empty(), corrections=(self._correction_from(start),))
+
+    def _candidates(self) -> list[tuple[int, int]]:
+        return rest_intervals(self._flags, self._t, self.settings.rest.minimum_move)
+
+    def _accepted_intervals(self) -> list[tuple[int, int]]:
+        """Accepted rests with their current extent, trimmed."""
+        by_start = dict(self._candidates())
+        return [self._trim(start, by_start.get(start, start + 1)) for start in self._accepted]
+
+    def _correction_from(self, start: int) -> Correction:
+        return Correction(start=start, position=self._position[start:].copy(),
+                          velocity=self._velocity[start:].copy())
+
+    def _hold(self, start: int, stop: int, position: Array) -> None:
+        self._position[start:stop] = position
+        self._velocity[start:stop] = 0.0
+
+    def _gate(self, last: tuple[int, int], candidate: tuple[int, int]) -> bool | None:
+        """Is this candidate a real rest after the move from ``last``? None: not known yet.
+
+        A cruise in the middle of a smooth move looks still to the sensors; the velocity
+        integrated since the last rest, and the acceleration against that rest's offset,
+        tell them apart. A candidate that lasts ``long_rest`` s is a rest whatever they say.
+        """
+        s = self.settings
+        n = self._t.shape[0]
+        start, stop = self._trim(*candidate)
+        closed = candidate[1] < n
+        long = self._t[candidate[1] - 1] - self._t[candidate[0]] >= s.long_rest
+        if long:
+            return True
+        window_stop = self._first_window_stop(start)
+        if window_stop >= n and not closed:
+            return None
+        first = last[1] - 1
+        offset = self._offset_before_move(*last)
+        velocity, _ = integrate(self._t[first : start + 1],
+                                self._force_world[first : start + 1] - GRAVITY * UP - offset)
+        acceleration = self._offset(start, window_stop) - offset
+        if (np.linalg.norm(velocity[-1]) < s.velocity_gate
+                and np.linalg.norm(acceleration) < s.acceleration_gate):
+            return True
+        return None if not closed else False
+
+    def _settle(self) -> tuple[list[Correction], list[Segment]]:
+        """Accept the rests the samples now confirm and solve the move before each."""
+        corrections: list[Correction] = []
+        segments: list[Segment] = []
+        candidates = self._candidates()
+        n = self._t.shape[0]
+        if not candidates:
+            return corrections, segments
+        if not self._accepted:
+            first = candidates[0]
+            long = self._t[first[1] - 1] - self._t[first[0]] >= self.settings.long_rest
+            if first[0] != 0 and not long:
+                if first[1] < n:
+                    return corrections, segments
+                return corrections, segments
+            self._accepted.append(first[0])
+            if first[0] > 0:
+                self._lead_in(first[0])
+                corrections.append(self._correction_from(0))
+        by_start = dict(candidates)
+        last_start = self._accepted[-1]
+        last = (last_start, by_start.get(last_start, last_start + 1))
+        for candidate in candidates:
+            if candidate[0] <= last_start:
+                continue
+            verdict = self._gate(self._trim(*last), candidate)
+            if verdict is None:
+                break
+            if not verdict:
+                continue
+            segments.append(self._solve(self._trim(*last), self._trim(*candidate), last_start))
+            corrections.append(self._correction_from(last_start))
+            self._accepted.append(candidate[0])
+            last_start, last = candidate[0], candidate
+        return corrections, segments
+
+    def _lead_in(self, first_start: int) -> None:
+        """The recording began moving: velocity is zero at the first rest, so integrate back."""
+        t = self._t[: first_start + 1]
+        acceleration = self._force_world[: first_start + 1] - GRAVITY * UP
+        backwards, _ = integrate(t[::-1], acceleration[::-1])  # from v(first rest) = 0
+        velocity = backwards[::-1]
+        steps = 0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t)[:, None]
+        position = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+        self._position[: first_start + 1] = position
+        self._velocity[: first_start + 1] = velocity
+
+    def _solve(self, last: tuple[int, int], rest: tuple[int, int], hold_from: int) -> Segment:
+        """The move from the (trimmed) rest ``last`` to the (trimmed) rest ``rest``."""
+        s = self.settings
+        rest_start, rest_stop = last
+        next_start = rest[0]
+        base = self._position[hold_from].copy()
+        self._hold(hold_from, rest_stop, base)
+        first = rest_stop - 1  # the rest's last sample: velocity ≈ 0
+        move = slice(first, next_start + 1)
+        offset_start = self._offset_before_move(rest_start, rest_stop)
+        t = self._t[move]
+        acceleration = self._force_world[move] - GRAVITY * UP - offset_start
+        if s.correction == "linear":
+            solution = linear_dedrift(t, acceleration)
+        else:
+            change = self._offset_after_move(next_start) - offset_start
+            solution = map_dedrift(t, acceleration, self._rotation[move], self._speed[move],
+                                   change, s.drift)
+        self._position[move] = base + solution.position
+        self._velocity[move] = solution.velocity
+        end = self._position[next_start].copy()
+        self._hold(next_start, self._t.shape[0], end)
+        path = float(np.sum(np.linalg.norm(np.diff(self._position[move], axis=0), axis=1)))
+        return Segment(start=first, stop=next_start + 1, displacement=end - base,
+                       displacement_sigma=solution.displacement_covariance, path_length=path)
+
+    def _tail(self) -> int:
+        """Poses after the last accepted rest: held while it lasts, then integrated.
+
+        Returns the index they start at (the last rest's start, or 0 with no rest)."""
+        n = self._t.shape[0]
+        if not self._accepted:
+            velocity, position = integrate(self._t, self._force_world - GRAVITY * UP)
+            self._position[:] = position
+            self._velocity[:] = velocity
+            return 0
+        hold_from = self._accepted[-1]
+        by_start = dict(self._candidates())
+        start, stop = self._trim(hold_from, by_start.get(hold_from, hold_from + 1))
+        base = self._position[hold_from].copy()
+        if by_start.get(hold_from, 0) == n:
+            self._hold(hold_from, n, base)
+            return hold_from
+        self._hold(hold_from, stop, base)
+        first = stop - 1
+        offset = self._offset_before_move(start, stop)
+        velocity, position = integrate(self._t[first:], self._force_world[first:] - GRAVITY * UP
+                                       - offset)
+        self._position[first:] = base + position
+        self._velocity[first:] = velocity
+        return hold_from
