@@ -70,7 +70,7 @@ def test_phone_to_viewer_round_trip(client: TestClient, tmp_path: Path) -> None:
             assert stopped["samples"] == 3
     archive = Archive(tmp_path / "recordings")
     meta = archive.meta(trial_id)
-    assert meta["status"] == "complete" and meta["samples"] == 3 and meta["tracker"] == "seed"
+    assert meta["status"] == "complete" and meta["samples"] == 3 and meta["tracker"] == "smoother"
     assert meta["user_agent"] == "test" and meta["name"] == "round trip"
     assert [s["t"] for s in archive.samples(trial_id)] == [s["t"] for s in _batch(0, 0)["samples"]]
 
@@ -138,4 +138,4 @@ def test_rest_api_lists_and_serves_trials(client: TestClient) -> None:
     assert len(lines) == 1
     assert client.get("/api/trials/..%2F..%2Fetc").status_code == 404
     assert client.get("/api/trials/20260101-000000-zzzzzz").status_code == 404
-    assert client.get("/api/trackers").json()["default"] == "seed"
+    assert client.get("/api/trackers").json()["default"] == "smoother"
