@@ -183,11 +183,145 @@ def _vectors(args: argparse.Namespace) -> int:
     return 0
 
 
+class BadInput(Exception):
+    """A file or argument the user can fix: exit code 2 and one line on stderr."""
+
+
+def _read_recording(path: str) -> Any:
+    from phonepose.canonical_csv import CsvFormatError, read_csv
+
+    try:
+        data = Path(path).read_bytes()
+    except OSError as error:
+        raise BadInput(f"{path}: {error.strerror}") from None
+    try:
+        return read_csv(data)
+    except CsvFormatError as error:
+        raise BadInput(f"{path}: {error}") from None
+
+
+def _read_calibration(path: str | None) -> Any:
+    if path is None:
+        return None
+    from phonepose.core.calibration import AccelerometerCalibration
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        return AccelerometerCalibration.from_json(data)
+    except OSError as error:
+        raise BadInput(f"{path}: {error.strerror}") from None
+    except (ValueError, KeyError, TypeError) as error:
+        raise BadInput(f"{path}: not a calibration written by `phonepose calibrate` ({error})"
+                       ) from None
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from phonepose.replay import replay
+
+    if args.tracker is not None and args.tracker not in trackers.names():
+        raise BadInput(f"unknown tracker {args.tracker!r}; known: {', '.join(trackers.names())}")
+    recording = _read_recording(args.input)
+    calibration = _read_calibration(args.calibration)
+    try:
+        result = replay(recording, args.tracker, calibration=calibration)
+    except ValueError as error:
+        raise BadInput(f"{args.input}: {error}") from None
+    if args.trajectory:
+        Path(args.trajectory).write_text(result.trajectory_csv(), encoding="utf-8")
+    summary = result.summary()
+    summary["calibration"] = None if calibration is None else calibration.method
+    _print_json(summary)
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from phonepose.core.calibration import CalibrationError, calibrate
+
+    recording = _read_recording(args.input)
+    samples = recording.samples
+    try:
+        result = calibrate(samples.t, samples.accelerometer,
+                           samples.gyroscope if samples.has_gyroscope else None,
+                           method=args.method, min_duration_s=args.min_pose)
+    except CalibrationError as error:
+        raise BadInput(f"{args.input}: {error}") from None
+    _print_json(result.to_json())
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from phonepose.canonical_csv import write_csv
+    from phonepose.core import simulate
+
+    if args.trajectory in simulate.CALIBRATION_METHODS:
+        recording = simulate.simulate_calibration(args.trajectory, seed=args.seed,
+                                                  rate_hz=args.rate, ideal=args.ideal)
+    elif args.trajectory in simulate.TRAJECTORIES:
+        recording = simulate.simulate(args.trajectory, seed=args.seed, rate_hz=args.rate,
+                                      ideal=args.ideal, hand=not args.table)
+    else:
+        known = ", ".join((*simulate.TRAJECTORIES, *simulate.CALIBRATION_METHODS))
+        raise BadInput(f"unknown trajectory {args.trajectory!r}; known: {known}")
+    out = Path(args.output or f"{args.trajectory}-{args.seed}.csv")
+    out.write_text(write_csv(recording), encoding="utf-8")
+    sidecar = out.with_suffix(".json")
+    sidecar.write_text(json.dumps(recording.metadata, indent=2) + "\n", encoding="utf-8")
+    _print_json({"csv": str(out), "metadata": str(sidecar), "samples": len(recording.samples),
+                 "trajectory": args.trajectory, "seed": args.seed,
+                 "moves": recording.metadata.get("moves", [])})
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from phonepose import bench
+
+    return bench.main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="phonepose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_serve(sub)
     sub.add_parser("trackers", help="list the trackers, the default first")
+
+    replay = sub.add_parser("replay", help="run a tracker over a canonical CSV recording")
+    replay.add_argument("input", help="canonical CSV (t, ax..az, wx..wz, optional os_q*, truth)")
+    replay.add_argument("--tracker", default=None, help="tracker name (default: the best)")
+    replay.add_argument("--calibration", default=None,
+                        help="a JSON printed by `phonepose calibrate`")
+    replay.add_argument("--json", action="store_true", help="print JSON (the only output)")
+    replay.add_argument("--trajectory", default=None,
+                        help="also write t,px,py,pz,qw,qx,qy,qz for every row to this CSV")
+
+    calibrate = sub.add_parser("calibrate", help="accelerometer calibration from resting poses")
+    calibrate.add_argument("input", help="canonical CSV of the phone resting in poses")
+    calibrate.add_argument("--method", choices=["auto", "four-pose", "six-face"], default="auto")
+    calibrate.add_argument("--min-pose", type=float, default=2.0,
+                           help="s, the shortest still pose that counts (default 2)")
+    calibrate.add_argument("--json", action="store_true", help="print JSON (the only output)")
+
+    simulate = sub.add_parser("simulate", help="write a simulated recording with truth")
+    simulate.add_argument("trajectory", help="semicircle, line_1m, line_30cm, l_shape, "
+                          "figure8_tilt, rotation_in_place, four-pose or six-face")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--rate", type=float, default=60.0, help="Hz (default 60)")
+    simulate.add_argument("--ideal", action="store_true", help="no sensor or delivery errors")
+    simulate.add_argument("--table", action="store_true", help="no hand: rests are still")
+    simulate.add_argument("--output", "-o", default=None, help="CSV path (a .json goes beside)")
+
+    bench = sub.add_parser("bench", help="accuracy and speed benchmarks")
+    bench.add_argument("what", choices=["accuracy", "speed", "load"])
+    bench.add_argument("--quick", action="store_true", help="fewer seeds: under a minute")
+    bench.add_argument("--seeds", type=int, default=None, help="Monte-Carlo seeds per case")
+    bench.add_argument("--first-seed", type=int, default=1000,
+                       help="first seed (fresh seeds, not the ones tuned on)")
+    bench.add_argument("--datasets", default=None,
+                       help="folder of real recordings (default ../shared/datasets if present)")
+    bench.add_argument("--report", default="bench-results",
+                       help="folder for the report (markdown and figures)")
+    bench.add_argument("--phones", type=int, default=100)
+    bench.add_argument("--seconds", type=float, default=10.0)
+    bench.add_argument("--json", action="store_true", help="print JSON")
     schema = sub.add_parser("schema", help="print the protocol's JSON Schema")
     schema.add_argument("--write", action="store_true",
                         help="also write shared/protocol/schema.json")
@@ -215,7 +349,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _schema(args)
     if args.command == "vectors":
         return _vectors(args)
-    return 1
+    commands = {"replay": _replay, "calibrate": _calibrate, "simulate": _simulate,
+                "bench": _bench}
+    try:
+        return commands[args.command](args)
+    except BadInput as error:
+        sys.stderr.write(f"phonepose: {error}\n")
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

@@ -1,0 +1,133 @@
+"""Replay a recording through any tracker and report it in the start frame.
+
+Used by ``phonepose replay``, by the benchmark and by the server's re-runs, so every place
+that judges a tracker judges the same numbers. No file I/O here.
+
+Rest rule for ``segments``: a rest is a stretch in which a 0.4 s window is still (see
+``core.rest``), so every rest lasts at least 0.3 s; a move is what lies between two rests.
+Trackers that find their own rests (``smoother``, ``smoother-os``, ``xio``) report theirs;
+for the others (``seed``) the same detector runs on the samples and the tracker's positions
+at the rests' edges give the displacement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from phonepose.core import quaternion as quat
+from phonepose.core import trackers
+from phonepose.core.calibration import AccelerometerCalibration
+from phonepose.core.orientation import FusedOrientation
+from phonepose.core.rest import RestDetector, rest_intervals
+from phonepose.core.samples import Recording, Samples
+from phonepose.core.trackers.base import Poses, Segment, StartFrame, Trajectory, run
+from phonepose.core.quaternion import Array
+
+REST_RULE = (
+    "a rest is where a 0.4 s window of samples is still (accelerometer and gyro steady, "
+    "world acceleration within 0.08 m/s² of its mean) and, after a move, reached at under "
+    "0.06 m/s or held 1.5 s; rests last at least 0.3 s; a move lies between two rests"
+)
+
+
+@dataclass(frozen=True)
+class Replay:
+    tracker: str
+    orientation_source: str
+    samples: Recording
+    trajectory: Poses  # start frame
+    segments: list[dict[str, Any]]
+
+    def summary(self) -> dict[str, Any]:
+        t = self.samples.samples.t
+        return {
+            "tracker": self.tracker,
+            "orientation_source": self.orientation_source,
+            "samples": len(self.samples.samples),
+            "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+            "final_position_m": [float(v) for v in self.trajectory.position[-1]],
+            "final_orientation": [float(v) for v in self.trajectory.orientation[-1]],
+            "path_length_m": float(np.sum(np.linalg.norm(
+                np.diff(self.trajectory.position, axis=0), axis=1))),
+            "segments": self.segments,
+            "rest_rule": REST_RULE,
+            "frame": "start frame: origin at the first sample, z up, x along the device's "
+                     "initial horizontal x axis",
+        }
+
+    def trajectory_csv(self) -> str:
+        p = self.trajectory
+        header = "t,px,py,pz,qw,qx,qy,qz\n"
+        table = np.column_stack([p.t, p.position, p.orientation])
+        rows = (",".join(repr(float(v)) for v in row) for row in table)
+        return header + "\n".join(rows) + "\n"
+
+
+def _fallback_segments(samples: Samples, poses: Poses) -> list[Segment]:
+    """Segments from the shared rest detector, for trackers that find no rests themselves."""
+    orientation = FusedOrientation().update(samples.t, samples.gyroscope, samples.accelerometer)
+    force = quat.rotate(orientation.orientation, samples.accelerometer)
+    detector = RestDetector()
+    flags = detector.update(samples.t, samples.accelerometer, samples.gyroscope, force)
+    intervals = rest_intervals(flags, samples.t, detector.settings.minimum_move)
+    out = []
+    for (_, stop), (start, _) in zip(intervals, intervals[1:], strict=False):
+        first = stop - 1
+        segment_positions = poses.position[first : start + 1]
+        out.append(Segment(
+            start=first, stop=start + 1,
+            displacement=poses.position[start] - poses.position[first],
+            displacement_sigma=np.full((3, 3), np.nan),
+            path_length=float(np.sum(np.linalg.norm(np.diff(segment_positions, axis=0), axis=1))),
+        ))
+    return out
+
+
+def _segment_json(segment: Segment, t: Array, frame: StartFrame) -> dict[str, Any]:
+    displacement = frame.vector(segment.displacement)
+    covariance = frame.covariance(segment.displacement_sigma)
+    distance = float(np.linalg.norm(displacement))
+    out: dict[str, Any] = {
+        "start_s": float(t[segment.start] - t[0]),
+        "end_s": float(t[segment.stop - 1] - t[0]),
+        "displacement_m": [float(v) for v in displacement],
+        "distance_m": distance,
+        "path_length_m": segment.path_length,
+    }
+    if np.all(np.isfinite(covariance)):
+        sigma_axes = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+        # 1σ of the distance: the covariance projected on the direction moved.
+        direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
+        out["displacement_sigma_m"] = [float(v) for v in sigma_axes]
+        out["displacement_covariance_m2"] = [[float(v) for v in row] for row in covariance]
+        out["distance_sigma_m"] = float(np.sqrt(max(direction @ covariance @ direction, 0.0)))
+    return out
+
+
+def replay(recording: Recording, tracker_name: str | None = None, *,
+           calibration: AccelerometerCalibration | None = None,
+           chunk: int | None = None) -> Replay:
+    """Run a tracker over every sample (in blocks of ``chunk``, or at once)."""
+    name = tracker_name or trackers.default_name()
+    tracker = trackers.create(
+        name,
+        gain=None if calibration is None else calibration.gain,
+        bias=None if calibration is None else calibration.bias,
+    )
+    result: Trajectory = run(tracker, recording.samples, chunk=chunk)
+    segments = result.segments or (
+        _fallback_segments(recording.samples, result.poses) if name == "seed" else []
+    )
+    frame = StartFrame()
+    poses = frame.poses(result.poses)
+    t = recording.samples.t
+    return Replay(
+        tracker=name,
+        orientation_source=tracker.orientation_source,
+        samples=recording,
+        trajectory=poses,
+        segments=[_segment_json(s, t, frame) for s in segments],
+    )

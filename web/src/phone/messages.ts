@@ -1,0 +1,77 @@
+/**
+ * Builders of every message the phone sends (shared/protocol/README.md, "Phone → server").
+ *
+ * Pure functions: the tests compare their output with shared/protocol/examples/good/*.json.
+ */
+
+import {
+  MAX_SAMPLES_PER_BATCH,
+  PROTOCOL_VERSION,
+  type BatchMessage,
+  type HelloMessage,
+  type PingMessage,
+  type Sample,
+  type TrialKind,
+  type TrialStartMessage,
+  type TrialStopMessage,
+} from "../protocol";
+
+export const MAX_USER_AGENT_LENGTH = 500; // characters, the server refuses longer
+export const MAX_NAME_LENGTH = 200; // characters, label and trial name
+
+export const DEVICE_ID_PATTERN = /^[A-Za-z0-9_-]{1,64}$/;
+
+export function buildHello(options: {
+  deviceId: string;
+  userAgent: string;
+  label?: string;
+}): HelloMessage {
+  if (!DEVICE_ID_PATTERN.test(options.deviceId)) {
+    throw new Error(`device id ${JSON.stringify(options.deviceId)} is not [A-Za-z0-9_-]{1,64}`);
+  }
+  const message: HelloMessage = {
+    type: "hello",
+    protocol: PROTOCOL_VERSION,
+    device_id: options.deviceId,
+    user_agent: options.userAgent.slice(0, MAX_USER_AGENT_LENGTH),
+  };
+  if (options.label) message.label = options.label.slice(0, MAX_NAME_LENGTH);
+  return message;
+}
+
+export function buildTrialStart(
+  options: { name?: string; kind?: TrialKind; tracker?: string } = {},
+): TrialStartMessage {
+  const message: TrialStartMessage = { type: "trial_start", kind: options.kind ?? "trial" };
+  if (options.name) message.name = options.name.slice(0, MAX_NAME_LENGTH);
+  if (options.tracker) message.tracker = options.tracker;
+  return message;
+}
+
+/** A batch; `samples` must be 1–1000 samples with strictly increasing t. */
+export function buildBatch(seq: number, samples: readonly Sample[]): BatchMessage {
+  if (!Number.isInteger(seq) || seq < 0) throw new Error(`batch seq must be an integer >= 0`);
+  if (samples.length < 1 || samples.length > MAX_SAMPLES_PER_BATCH) {
+    throw new Error(`a batch holds 1 to ${MAX_SAMPLES_PER_BATCH} samples, not ${samples.length}`);
+  }
+  // Copy each sample with exactly the protocol's keys, whatever the caller's objects carry.
+  return {
+    type: "batch",
+    seq,
+    samples: samples.map((sample) => ({
+      t: sample.t,
+      a: sample.a,
+      la: sample.la,
+      w: sample.w,
+      q: sample.q,
+    })),
+  };
+}
+
+export function buildTrialStop(): TrialStopMessage {
+  return { type: "trial_stop" };
+}
+
+export function buildPing(id: number): PingMessage {
+  return { type: "ping", id };
+}

@@ -1,0 +1,421 @@
+/**
+ * The phone's side of /ws/phone: hello, trial_start, numbered batches, acks, reconnects.
+ *
+ * Every batch stays in {@link PhoneSession.pending} until the server acknowledges it (it is on
+ * disk then). After a reconnect the phone says hello again with the same device id and sends the
+ * unacknowledged batches again, in order; the server acknowledges a batch whose seq it already has
+ * without storing it twice. When the server answers a resent batch with `not_ready` (the trial did
+ * not survive the disconnect), the phone opens a new trial and sends the pending batches again,
+ * numbered from 0. `storage` and `out_of_order` errors make it send the pending batches again
+ * after a short pause.
+ *
+ * The network is a swappable {@link TransportFactory}, so tests drive the session without sockets.
+ */
+
+import {
+  CLOSE_PROTOCOL_VERSION,
+  MAX_SAMPLES_PER_BATCH,
+  parseServerMessage,
+  type ErrorMessage,
+  type PhoneMessage,
+  type PoseMessage,
+  type Sample,
+  type ServerMessage,
+  type TrialStoppedMessage,
+} from "../protocol";
+import { buildBatch, buildHello, buildPing, buildTrialStart, buildTrialStop } from "./messages";
+
+export type ConnectionState = "connecting" | "open" | "reconnecting" | "closed";
+
+/** Where the trial stands, as far as the phone knows. */
+export type TrialPhase =
+  | "none" // no trial, or it was stopped
+  | "starting" // trial_start sent (or to be sent after welcome), trial_started not yet seen
+  | "open" // trial_started seen; batches flow
+  | "stopping"; // trial_stop sent (or to be sent), trial_stopped not yet seen
+
+export interface TransportHandlers {
+  onOpen(): void;
+  onMessage(text: string): void;
+  onClose(code: number, reason: string): void;
+}
+
+export interface Transport {
+  send(text: string): void;
+  close(): void;
+}
+
+export type TransportFactory = (url: string, handlers: TransportHandlers) => Transport;
+
+/** A transport over the browser's WebSocket. */
+export const webSocketTransport: TransportFactory = (url, handlers) => {
+  const socket = new WebSocket(url);
+  let closed = false;
+  const closeOnce = (code: number, reason: string): void => {
+    if (closed) return;
+    closed = true;
+    handlers.onClose(code, reason);
+  };
+  socket.addEventListener("open", () => handlers.onOpen());
+  socket.addEventListener("message", (event: MessageEvent) => {
+    if (typeof event.data === "string") handlers.onMessage(event.data);
+  });
+  // An error is always followed by close; report once.
+  socket.addEventListener("close", (event) => closeOnce(event.code, event.reason));
+  return {
+    send: (text) => {
+      if (socket.readyState === WebSocket.OPEN) socket.send(text);
+    },
+    close: () => {
+      socket.close();
+      closeOnce(1000, "closed by the phone");
+    },
+  };
+};
+
+export interface SessionSettings {
+  /** ms, first reconnect delay; doubles up to {@link maxReconnectDelay}. */
+  reconnectDelay: number;
+  /** ms */
+  maxReconnectDelay: number;
+  /** ms, pause before sending pending batches again after a storage or out_of_order error. */
+  resendDelay: number;
+  /** ms, a connection that answered nothing for this long while batches wait is dropped. */
+  silenceTimeout: number;
+  /** ms, interval of keep-alive pings. */
+  pingInterval: number;
+  /** Batches kept at most while unacknowledged; the oldest are dropped beyond (~1 h at 20/s). */
+  maxPendingBatches: number;
+}
+
+export const DEFAULT_SESSION_SETTINGS: Readonly<SessionSettings> = {
+  reconnectDelay: 500,
+  maxReconnectDelay: 8000,
+  resendDelay: 1000,
+  silenceTimeout: 6000,
+  pingInterval: 3000,
+  maxPendingBatches: 72000,
+};
+
+interface PendingBatch {
+  seq: number;
+  samples: Sample[];
+}
+
+export interface SessionOptions {
+  url: string;
+  deviceId: string;
+  userAgent: string;
+  label?: string;
+  transport?: TransportFactory;
+  settings?: Partial<SessionSettings>;
+  /** Called after every change of what the UI shows. */
+  onChange?: () => void;
+}
+
+type Timer = ReturnType<typeof setTimeout>;
+
+export class PhoneSession {
+  readonly settings: SessionSettings;
+  connection: ConnectionState = "closed";
+  phase: TrialPhase = "none";
+  trialId: string | null = null;
+  /** Samples put into batches in this trial (counted once, however often they are resent). */
+  samplesSent = 0;
+  /** Samples of batches the server acknowledged in this trial. */
+  samplesAcked = 0;
+  /** The server's count of samples stored in the current trial (from the last ack). */
+  samplesStored = 0;
+  lastPose: PoseMessage | null = null;
+  lastError: ErrorMessage | null = null;
+  lastStopped: TrialStoppedMessage | null = null;
+  /** The server's default tracker and the ones it offers (from welcome). */
+  trackers: string[] = [];
+  /** Fatal: the server refused this protocol version; no reconnects. */
+  protocolRefused = false;
+  /** Unacknowledged batches, in seq order. */
+  readonly pending: PendingBatch[] = [];
+
+  private readonly options: SessionOptions;
+  private readonly transportFactory: TransportFactory;
+  private transport: Transport | null = null;
+  private welcomed = false;
+  private wanted = false; // stay connected (after the first start)
+  private nextSeq = 0; // seq of the next batch made
+  private nextToSend = 0; // seq of the first pending batch not yet sent on this connection
+  private trialStartInFlight = false; // trial_start sent on this connection, no answer yet
+  private reconnectAttempts = 0;
+  private reconnectTimer: Timer | null = null;
+  private resendTimer: Timer | null = null;
+  private pingTimer: ReturnType<typeof setInterval> | null = null;
+  private pingId = 0;
+  private lastHeard = 0; // ms, Date.now() of the last message from the server
+
+  constructor(options: SessionOptions) {
+    this.options = options;
+    this.transportFactory = options.transport ?? webSocketTransport;
+    this.settings = { ...DEFAULT_SESSION_SETTINGS, ...options.settings };
+  }
+
+  // ------------------------------------------------------------------ what the page calls
+
+  /** Begins a new trial, connecting first when needed. */
+  start(): void {
+    this.pending.length = 0;
+    this.nextSeq = 0;
+    this.nextToSend = 0;
+    this.samplesSent = 0;
+    this.samplesAcked = 0;
+    this.samplesStored = 0;
+    this.trialId = null;
+    this.lastStopped = null;
+    this.lastError = null;
+    this.phase = "starting";
+    this.wanted = true;
+    if (this.transport === null) this.connect();
+    else if (this.welcomed) this.sendTrialStart();
+    this.changed();
+  }
+
+  /** Ends the trial: trial_stop follows the batches already made. */
+  stop(): void {
+    if (this.phase === "none" || this.phase === "stopping") return;
+    this.phase = "stopping";
+    // While trial_start is unanswered, trial_started sends the stop (after the batches).
+    if (this.welcomed && !this.trialStartInFlight) this.sendStop();
+    this.changed();
+  }
+
+  /** Queues samples (time order) as batches of at most 1000 and sends what can be sent. */
+  addSamples(samples: readonly Sample[]): void {
+    if (samples.length === 0 || (this.phase !== "starting" && this.phase !== "open")) return;
+    for (let start = 0; start < samples.length; start += MAX_SAMPLES_PER_BATCH) {
+      const chunk = samples.slice(start, start + MAX_SAMPLES_PER_BATCH);
+      this.pending.push({ seq: this.nextSeq, samples: chunk });
+      this.nextSeq += 1;
+      this.samplesSent += chunk.length;
+    }
+    while (this.pending.length > this.settings.maxPendingBatches) this.pending.shift();
+    this.flush();
+    this.changed();
+  }
+
+  /** Closes the connection for good (page unload). */
+  dispose(): void {
+    this.wanted = false;
+    this.clearTimers();
+    this.transport?.close();
+    this.transport = null;
+    this.connection = "closed";
+  }
+
+  // ------------------------------------------------------------------ connection lifecycle
+
+  private connect(): void {
+    this.connection = this.reconnectAttempts === 0 ? "connecting" : "reconnecting";
+    this.welcomed = false;
+    this.transport = this.transportFactory(this.options.url, {
+      onOpen: () => {
+        this.onOpen();
+        this.changed();
+      },
+      onMessage: (text) => this.onMessage(text),
+      onClose: (code) => this.onClose(code),
+    });
+    this.changed();
+  }
+
+  private onOpen(): void {
+    this.connection = "open";
+    this.lastHeard = Date.now();
+    this.send(
+      buildHello({
+        deviceId: this.options.deviceId,
+        userAgent: this.options.userAgent,
+        ...(this.options.label ? { label: this.options.label } : {}),
+      }),
+    );
+    this.pingTimer = setInterval(() => this.keepAlive(), this.settings.pingInterval);
+  }
+
+  private onClose(code: number): void {
+    this.transport = null;
+    this.welcomed = false;
+    this.trialStartInFlight = false;
+    this.clearTimers();
+    if (code === CLOSE_PROTOCOL_VERSION || this.protocolRefused) {
+      this.protocolRefused = true;
+      this.wanted = false;
+    }
+    if (!this.wanted) {
+      this.connection = "closed";
+      this.changed();
+      return;
+    }
+    this.connection = "reconnecting";
+    const delay = Math.min(
+      this.settings.maxReconnectDelay,
+      this.settings.reconnectDelay * 2 ** this.reconnectAttempts,
+    );
+    this.reconnectAttempts += 1;
+    // Up to 25 % jitter so that many phones do not come back in step after a server restart.
+    this.reconnectTimer = setTimeout(() => this.connect(), delay * (1 + 0.25 * Math.random()));
+    this.changed();
+  }
+
+  private keepAlive(): void {
+    if (this.transport === null) return;
+    if (Date.now() - this.lastHeard > this.settings.silenceTimeout) {
+      // Not even a pong: a half-open connection (Wi-Fi roamed, laptop slept). Reconnect.
+      this.transport.close();
+      return;
+    }
+    this.send(buildPing(this.pingId++));
+  }
+
+  private clearTimers(): void {
+    if (this.reconnectTimer !== null) clearTimeout(this.reconnectTimer);
+    if (this.resendTimer !== null) clearTimeout(this.resendTimer);
+    if (this.pingTimer !== null) clearInterval(this.pingTimer);
+    this.reconnectTimer = this.resendTimer = this.pingTimer = null;
+  }
+
+  // ------------------------------------------------------------------ sending
+
+  private send(message: PhoneMessage): void {
+    this.transport?.send(JSON.stringify(message));
+  }
+
+  /** Sends the pending batches not yet sent on this connection, once the trial is open. */
+  private flush(): void {
+    if (!this.welcomed || this.transport === null || this.trialStartInFlight) return;
+    if (this.phase !== "open" && this.phase !== "stopping") return;
+    for (const batch of this.pending) {
+      if (batch.seq < this.nextToSend) continue;
+      this.send(buildBatch(batch.seq, batch.samples));
+      this.nextToSend = batch.seq + 1;
+    }
+  }
+
+  private sendTrialStart(): void {
+    this.trialStartInFlight = true;
+    this.send(buildTrialStart());
+  }
+
+  private sendStop(): void {
+    this.flush(); // batches first: the server handles one connection's messages in order
+    this.send(buildTrialStop());
+  }
+
+  private resendAll(): void {
+    this.nextToSend = this.pending[0]?.seq ?? this.nextSeq;
+    this.flush();
+  }
+
+  private scheduleResend(): void {
+    if (this.resendTimer !== null) return;
+    this.resendTimer = setTimeout(() => {
+      this.resendTimer = null;
+      this.resendAll();
+    }, this.settings.resendDelay);
+  }
+
+  // ------------------------------------------------------------------ receiving
+
+  private onMessage(text: string): void {
+    this.lastHeard = Date.now();
+    const parsed = parseServerMessage(text);
+    if (!parsed.ok) {
+      console.warn(`phonepose: ignored a server message: ${parsed.error}`);
+      return;
+    }
+    this.handle(parsed.message);
+    this.changed();
+  }
+
+  private handle(message: ServerMessage): void {
+    switch (message.type) {
+      case "welcome":
+        this.onWelcome(message.trackers);
+        break;
+      case "trial_started":
+        this.trialId = message.trial_id;
+        this.trialStartInFlight = false;
+        if (this.phase === "starting") this.phase = "open";
+        // A new trial numbers its batches from 0. Nothing was sent before trial_started, except
+        // when an old trial was lost over a reconnect: then what is left is renumbered from 0.
+        this.pending.forEach((batch, index) => (batch.seq = index));
+        this.nextSeq = this.pending.length;
+        this.samplesStored = 0;
+        this.resendAll();
+        if (this.phase === "stopping") this.sendStop();
+        break;
+      case "ack": {
+        let acknowledged = 0;
+        while (this.pending.length > 0 && (this.pending[0]?.seq ?? Infinity) <= message.seq) {
+          acknowledged += this.pending.shift()?.samples.length ?? 0;
+        }
+        this.samplesAcked += acknowledged;
+        this.samplesStored = message.samples;
+        break;
+      }
+      case "trial_stopped":
+        this.lastStopped = message;
+        if (this.phase === "stopping") {
+          this.phase = "none";
+          this.pending.length = 0; // the trial is closed; nothing more can be stored in it
+        }
+        break;
+      case "pose":
+        this.lastPose = message;
+        break;
+      case "error":
+        this.onError(message);
+        break;
+      case "pong":
+      case "phones":
+        break;
+    }
+  }
+
+  private onWelcome(trackers: string[]): void {
+    this.welcomed = true;
+    this.reconnectAttempts = 0;
+    this.trackers = trackers;
+    if (this.phase === "starting") {
+      // First connection, or the trial_start was lost with the old connection.
+      this.sendTrialStart();
+    } else if (this.phase === "open" || this.phase === "stopping") {
+      // Reconnected inside a trial: try to resume it by sending the pending batches again.
+      this.resendAll();
+      if (this.phase === "stopping") this.send(buildTrialStop());
+    }
+  }
+
+  private onError(error: ErrorMessage): void {
+    this.lastError = error;
+    switch (error.code) {
+      case "not_ready":
+        // A batch outside a trial: the server did not keep ours over the reconnect.
+        const inTrial = this.phase === "open" || this.phase === "stopping";
+        if (error.seq !== undefined && inTrial && !this.trialStartInFlight) {
+          if (this.phase === "open") this.phase = "starting";
+          this.sendTrialStart();
+        }
+        break;
+      case "storage":
+      case "out_of_order":
+        this.scheduleResend();
+        break;
+      case "protocol_version":
+        this.protocolRefused = true; // the server closes with 4002 next; no reconnects then
+        break;
+      default:
+        console.warn(`phonepose: server error ${error.code}: ${error.message}`);
+    }
+  }
+
+  private changed(): void {
+    this.options.onChange?.();
+  }
+}

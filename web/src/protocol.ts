@@ -1,0 +1,393 @@
+/**
+ * The phonepose WebSocket protocol, version 1, as TypeScript types.
+ *
+ * The tables in shared/protocol/README.md are the source of truth; the server validates what
+ * we send in server/src/phonepose/protocol.py. Every message is one JSON object in a text frame.
+ *
+ * Units on the wire are SI and frames are explicit:
+ * - t: s (DeviceMotionEvent.timeStamp / 1000, the phone's page clock);
+ * - a, la: m/s², device frame (x right of the screen, y to its top, z out of the screen);
+ * - w: rad/s about device x, y, z;
+ * - q: [w, x, y, z], rotates device-frame vectors into the world frame
+ *   (earth frame on the phone side, start frame in a pose);
+ * - p: m, v: m/s, start frame (z up).
+ *
+ * Incoming messages are checked once, here, by {@link parseServerMessage}; inside the pages
+ * code trusts these types.
+ */
+
+export const PROTOCOL_VERSION = 1;
+export const MAX_SAMPLES_PER_BATCH = 1000;
+
+export type Vector3 = [number, number, number];
+/** [w, x, y, z], unit norm. */
+export type Quaternion = [number, number, number, number];
+
+// ---------------------------------------------------------------- phone → server (/ws/phone)
+
+/** One devicemotion event, with the latest deviceorientation. */
+export interface Sample {
+  /** s, event.timeStamp / 1000, strictly increasing. */
+  t: number;
+  /** m/s², accelerationIncludingGravity, device frame; face up reads z ≈ +9.81. Required. */
+  a: Vector3;
+  /** m/s², acceleration (gravity removed by the OS), device frame. */
+  la: Vector3 | null;
+  /** rad/s, rotationRate about device x, y, z. */
+  w: Vector3 | null;
+  /** Latest deviceorientation as [w, x, y, z], device → earth. */
+  q: Quaternion | null;
+}
+
+export interface HelloMessage {
+  type: "hello";
+  protocol: number;
+  /** [A-Za-z0-9_-]{1,64}, made once by the phone and kept in localStorage. */
+  device_id: string;
+  /** navigator.userAgent, ≤ 500 characters. */
+  user_agent: string;
+  /** Optional name the user gave the phone, ≤ 200 characters. */
+  label?: string;
+}
+
+export type TrialKind = "trial" | "calibration" | "measure";
+
+export interface TrialStartMessage {
+  type: "trial_start";
+  name?: string;
+  kind?: TrialKind;
+  tracker?: string;
+}
+
+export interface BatchMessage {
+  type: "batch";
+  /** 0, 1, 2 … within a trial, no gaps. */
+  seq: number;
+  /** 1–1000 samples, times strictly increasing. */
+  samples: Sample[];
+}
+
+export interface TrialStopMessage {
+  type: "trial_stop";
+}
+
+export interface PingMessage {
+  type: "ping";
+  id: number;
+}
+
+export type PhoneMessage =
+  | HelloMessage
+  | TrialStartMessage
+  | BatchMessage
+  | TrialStopMessage
+  | PingMessage;
+
+// ---------------------------------------------------------------- viewer → server (/ws/viewer)
+
+export interface WatchMessage {
+  type: "watch";
+  /** Phones to stream poses of; [] means all. */
+  phone_ids: string[];
+}
+
+export type ViewerMessage = WatchMessage | PingMessage;
+
+// ---------------------------------------------------------------- server → phone / viewer
+
+export interface WelcomeMessage {
+  type: "welcome";
+  protocol: number;
+  phone_id: string;
+  trackers: string[];
+  tracker: string;
+  /** ms, server wall clock (epoch). */
+  server_time_ms: number;
+}
+
+export interface TrialStartedMessage {
+  type: "trial_started";
+  trial_id: string;
+  tracker: string;
+  kind: string;
+}
+
+export interface AckMessage {
+  type: "ack";
+  seq: number;
+  /** Total samples stored in this trial. */
+  samples: number;
+}
+
+export interface TrialStoppedMessage {
+  type: "trial_stopped";
+  trial_id: string;
+  samples: number;
+  /** s */
+  duration_s: number;
+}
+
+export interface PoseMessage {
+  type: "pose";
+  phone_id: string;
+  trial_id: string;
+  tracker: string;
+  /** The batch this pose answers. */
+  seq: number;
+  /** s, sample time of the last sample (phone clock). */
+  t: number;
+  /** Orientation [w, x, y, z], device → start frame. */
+  q: Quaternion;
+  /** m, position in the start frame. */
+  p: Vector3;
+  /** m/s, velocity in the start frame. */
+  v: Vector3;
+  /** The tracker believes the phone is still. */
+  rest: boolean;
+  /** [[t (s), x, y, z (m)], …], one point per sample of the batch, start frame. */
+  path: [number, number, number, number][];
+  /** Hz, sample rate over the last seconds. */
+  rate_hz: number;
+  /** ms, server wall clock (epoch) when the batch arrived. */
+  server_ms: number;
+}
+
+export interface PongMessage {
+  type: "pong";
+  id: number;
+}
+
+export type ErrorCode =
+  | "bad_json"
+  | "bad_message"
+  | "unknown_type"
+  | "protocol_version"
+  | "invalid"
+  | "not_ready"
+  | "out_of_order"
+  | "time_backwards"
+  | "unknown_tracker"
+  | "storage";
+
+export interface ErrorMessage {
+  type: "error";
+  /** One of {@link ErrorCode}; kept as string so a newer server's code is not refused. */
+  code: string;
+  message: string;
+  /** Present when the error is about a batch. */
+  seq?: number;
+}
+
+export interface PhoneInfo {
+  phone_id: string;
+  label: string;
+  user_agent: string;
+  connected: boolean;
+  trial_id: string | null;
+  tracker: string | null;
+  /** Hz */
+  rate_hz: number | null;
+  samples: number;
+}
+
+export interface PhonesMessage {
+  type: "phones";
+  phones: PhoneInfo[];
+}
+
+export type ServerMessage =
+  | WelcomeMessage
+  | TrialStartedMessage
+  | AckMessage
+  | TrialStoppedMessage
+  | PoseMessage
+  | PongMessage
+  | ErrorMessage
+  | PhonesMessage;
+
+/** WebSocket close codes the server uses. */
+export const CLOSE_PROTOCOL_VERSION = 4002;
+export const CLOSE_TOO_MANY_ERRORS = 4008;
+
+// ---------------------------------------------------------------- validation of what arrives
+
+export type ParseResult =
+  | { ok: true; message: ServerMessage }
+  | { ok: false; error: string };
+
+/** Thrown inside the checkers below, turned into a ParseResult by parseServerMessage. */
+class MessageShapeError extends Error {}
+
+type JsonObject = Record<string, unknown>;
+
+function isObject(value: unknown): value is JsonObject {
+  return typeof value === "object" && value !== null && !Array.isArray(value);
+}
+
+function fail(what: string): never {
+  throw new MessageShapeError(what);
+}
+
+function string(data: JsonObject, key: string): string {
+  const value = data[key];
+  if (typeof value !== "string") fail(`${key} must be a string`);
+  return value;
+}
+
+function nullableString(data: JsonObject, key: string): string | null {
+  const value = data[key];
+  if (value === null || value === undefined) return null;
+  if (typeof value !== "string") fail(`${key} must be a string or null`);
+  return value;
+}
+
+function finite(data: JsonObject, key: string): number {
+  const value = data[key];
+  if (typeof value !== "number" || !Number.isFinite(value)) fail(`${key} must be a finite number`);
+  return value;
+}
+
+function nullableFinite(data: JsonObject, key: string): number | null {
+  const value = data[key];
+  if (value === null || value === undefined) return null;
+  return finite(data, key);
+}
+
+function integer(data: JsonObject, key: string): number {
+  const value = finite(data, key);
+  if (!Number.isInteger(value)) fail(`${key} must be an integer`);
+  return value;
+}
+
+function boolean(data: JsonObject, key: string): boolean {
+  const value = data[key];
+  if (typeof value !== "boolean") fail(`${key} must be true or false`);
+  return value;
+}
+
+function numbers(value: unknown, length: number, what: string): number[] {
+  if (!Array.isArray(value) || value.length !== length) fail(`${what} must be ${length} numbers`);
+  for (const item of value) {
+    if (typeof item !== "number" || !Number.isFinite(item)) fail(`${what} must be finite numbers`);
+  }
+  return value as number[];
+}
+
+function stringList(data: JsonObject, key: string): string[] {
+  const value = data[key];
+  if (!Array.isArray(value) || !value.every((item) => typeof item === "string")) {
+    fail(`${key} must be a list of strings`);
+  }
+  return value as string[];
+}
+
+function phoneInfo(value: unknown): PhoneInfo {
+  if (!isObject(value)) fail("each phone must be an object");
+  return {
+    phone_id: string(value, "phone_id"),
+    label: nullableString(value, "label") ?? "",
+    user_agent: nullableString(value, "user_agent") ?? "",
+    connected: boolean(value, "connected"),
+    trial_id: nullableString(value, "trial_id"),
+    tracker: nullableString(value, "tracker"),
+    rate_hz: nullableFinite(value, "rate_hz"),
+    samples: nullableFinite(value, "samples") ?? 0,
+  };
+}
+
+function check(data: JsonObject): ServerMessage {
+  switch (data["type"]) {
+    case "welcome":
+      return {
+        type: "welcome",
+        protocol: integer(data, "protocol"),
+        phone_id: string(data, "phone_id"),
+        trackers: stringList(data, "trackers"),
+        tracker: string(data, "tracker"),
+        server_time_ms: finite(data, "server_time_ms"),
+      };
+    case "trial_started":
+      return {
+        type: "trial_started",
+        trial_id: string(data, "trial_id"),
+        tracker: string(data, "tracker"),
+        kind: string(data, "kind"),
+      };
+    case "ack":
+      return { type: "ack", seq: integer(data, "seq"), samples: integer(data, "samples") };
+    case "trial_stopped":
+      return {
+        type: "trial_stopped",
+        trial_id: string(data, "trial_id"),
+        samples: integer(data, "samples"),
+        duration_s: finite(data, "duration_s"),
+      };
+    case "pose": {
+      const path = data["path"];
+      if (!Array.isArray(path)) fail("path must be a list of [t, x, y, z]");
+      return {
+        type: "pose",
+        phone_id: string(data, "phone_id"),
+        trial_id: string(data, "trial_id"),
+        tracker: string(data, "tracker"),
+        seq: integer(data, "seq"),
+        t: finite(data, "t"),
+        q: numbers(data["q"], 4, "q") as Quaternion,
+        p: numbers(data["p"], 3, "p") as Vector3,
+        v: numbers(data["v"], 3, "v") as Vector3,
+        rest: boolean(data, "rest"),
+        path: path.map((point) => numbers(point, 4, "path point")) as PoseMessage["path"],
+        rate_hz: finite(data, "rate_hz"),
+        server_ms: finite(data, "server_ms"),
+      };
+    }
+    case "pong":
+      return { type: "pong", id: integer(data, "id") };
+    case "error": {
+      const message: ErrorMessage = {
+        type: "error",
+        code: string(data, "code"),
+        message: string(data, "message"),
+      };
+      if (data["seq"] !== undefined && data["seq"] !== null) message.seq = integer(data, "seq");
+      return message;
+    }
+    case "phones": {
+      const phones = data["phones"];
+      if (!Array.isArray(phones)) fail("phones must be a list");
+      return { type: "phones", phones: phones.map(phoneInfo) };
+    }
+    default:
+      return fail(`unknown message type ${JSON.stringify(data["type"])}`);
+  }
+}
+
+/**
+ * Parse one text frame from the server into a typed message.
+ *
+ * Extra keys are ignored (a newer server may add some); missing or mistyped keys are refused
+ * with a plain-language error, never a thrown exception.
+ */
+export function parseServerMessage(text: string): ParseResult {
+  let data: unknown;
+  try {
+    data = JSON.parse(text);
+  } catch {
+    return { ok: false, error: "the message is not valid JSON" };
+  }
+  if (!isObject(data)) return { ok: false, error: "a message must be a JSON object" };
+  try {
+    return { ok: true, message: check(data) };
+  } catch (error) {
+    if (error instanceof MessageShapeError) {
+      return { ok: false, error: `${String(data["type"])}: ${error.message}` };
+    }
+    throw error;
+  }
+}
+
+/** ws:// or wss:// URL of a server endpoint on the page's own origin. */
+export function socketUrl(path: "/ws/phone" | "/ws/viewer", where: Location = location): string {
+  const scheme = where.protocol === "https:" ? "wss" : "ws";
+  return `${scheme}://${where.host}${path}`;
+}

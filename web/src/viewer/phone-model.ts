@@ -1,0 +1,150 @@
+/**
+ * A recognisable phone built from three.js primitives, in its own device frame:
+ * x to the right of the screen, y to its top, z out of the screen (metres × MODEL_SCALE).
+ *
+ * - body: dark rounded-looking box;
+ * - screen: bright blue face on +z with an arrow pointing to the top edge;
+ * - top edge (+y): an orange strip along the edge, and a dark notch on the screen;
+ * - back (−z): a camera bump near the top;
+ * - a small triad: x red, y green, z blue, poking out of the right edge, the top and the screen.
+ */
+
+import {
+  AxesHelper,
+  BoxGeometry,
+  CanvasTexture,
+  CylinderGeometry,
+  Group,
+  Mesh,
+  MeshStandardMaterial,
+  PlaneGeometry,
+  SRGBColorSpace,
+} from "three";
+
+// A typical phone, m; the model is drawn MODEL_SCALE times larger so that it stays visible
+// next to paths of a metre or more.
+const PHONE_WIDTH = 0.07; // m, along device x
+const PHONE_HEIGHT = 0.14; // m, along device y
+const PHONE_THICKNESS = 0.008; // m, along device z
+export const MODEL_SCALE = 2;
+
+const SCREEN_MARGIN = 0.004; // m, bezel
+const TOP_STRIP_DEPTH = 0.006; // m, how far the orange strip reaches down from the top edge
+
+export interface PhoneModel {
+  root: Group;
+  dispose(): void;
+}
+
+/** A canvas with the screen's picture: gradient, an arrow to the top edge, "TOP". */
+function screenTexture(): CanvasTexture {
+  const canvas = document.createElement("canvas");
+  canvas.width = 256;
+  canvas.height = 512;
+  const context = canvas.getContext("2d");
+  if (context) {
+    const gradient = context.createLinearGradient(0, 0, 0, canvas.height);
+    gradient.addColorStop(0, "#4fc3f7");
+    gradient.addColorStop(1, "#0277bd");
+    context.fillStyle = gradient;
+    context.fillRect(0, 0, canvas.width, canvas.height);
+    // Canvas row 0 is the screen's top edge (+y): the texture is flipped so v = 1 is up.
+    context.fillStyle = "#ffffff";
+    context.beginPath();
+    context.moveTo(128, 60); // arrow tip, toward +y
+    context.lineTo(208, 170);
+    context.lineTo(158, 170);
+    context.lineTo(158, 300);
+    context.lineTo(98, 300);
+    context.lineTo(98, 170);
+    context.lineTo(48, 170);
+    context.closePath();
+    context.fill();
+    context.font = "bold 56px sans-serif";
+    context.textAlign = "center";
+    context.fillText("TOP", 128, 390);
+  }
+  const texture = new CanvasTexture(canvas);
+  texture.colorSpace = SRGBColorSpace;
+  return texture;
+}
+
+export function createPhoneModel(): PhoneModel {
+  const root = new Group();
+  root.name = "phone";
+  const parts = new Group(); // real size inside, scaled once here
+  parts.scale.setScalar(MODEL_SCALE);
+  root.add(parts);
+
+  const bodyGeometry = new BoxGeometry(PHONE_WIDTH, PHONE_HEIGHT, PHONE_THICKNESS);
+  const bodyMaterial = new MeshStandardMaterial({ color: 0x263238, roughness: 0.5, metalness: 0.3 });
+  parts.add(new Mesh(bodyGeometry, bodyMaterial));
+
+  // Screen: a plane just above the +z face (PlaneGeometry faces +z, v = 1 toward +y).
+  const texture = screenTexture();
+  const screenGeometry = new PlaneGeometry(
+    PHONE_WIDTH - 2 * SCREEN_MARGIN,
+    PHONE_HEIGHT - 2 * SCREEN_MARGIN,
+  );
+  const screenMaterial = new MeshStandardMaterial({
+    map: texture,
+    emissive: 0x0288d1,
+    emissiveIntensity: 0.35,
+    roughness: 0.3,
+  });
+  const screen = new Mesh(screenGeometry, screenMaterial);
+  screen.position.z = PHONE_THICKNESS / 2 + 0.0002;
+  parts.add(screen);
+
+  // Top edge (+y): an orange strip wrapping the edge, visible from front, back and above.
+  const stripGeometry = new BoxGeometry(
+    PHONE_WIDTH * 1.01,
+    TOP_STRIP_DEPTH,
+    PHONE_THICKNESS * 1.15,
+  );
+  const stripMaterial = new MeshStandardMaterial({ color: 0xff7043, emissive: 0xbf360c, emissiveIntensity: 0.4 });
+  const strip = new Mesh(stripGeometry, stripMaterial);
+  strip.position.y = PHONE_HEIGHT / 2 - TOP_STRIP_DEPTH / 2;
+  parts.add(strip);
+
+  // A notch (earpiece) on the screen near the top edge.
+  const notchGeometry = new BoxGeometry(0.022, 0.004, 0.001);
+  const notchMaterial = new MeshStandardMaterial({ color: 0x101010 });
+  const notch = new Mesh(notchGeometry, notchMaterial);
+  notch.position.set(0, PHONE_HEIGHT / 2 - SCREEN_MARGIN - 0.006, PHONE_THICKNESS / 2 + 0.0006);
+  parts.add(notch);
+
+  // Camera bump on the back (−z), near the top.
+  const bumpGeometry = new CylinderGeometry(0.008, 0.008, 0.002, 24);
+  const bumpMaterial = new MeshStandardMaterial({ color: 0x111111, metalness: 0.6, roughness: 0.3 });
+  const bump = new Mesh(bumpGeometry, bumpMaterial);
+  bump.rotation.x = Math.PI / 2; // the cylinder's axis (y) along device z
+  bump.position.set(PHONE_WIDTH / 2 - 0.016, PHONE_HEIGHT / 2 - 0.02, -PHONE_THICKNESS / 2 - 0.001);
+  parts.add(bump);
+
+  // Device axes: x red, y green, z blue, long enough to leave the body.
+  const triad = new AxesHelper(PHONE_HEIGHT * 0.7);
+  parts.add(triad);
+
+  return {
+    root,
+    dispose() {
+      for (const disposable of [
+        bodyGeometry,
+        bodyMaterial,
+        screenGeometry,
+        screenMaterial,
+        texture,
+        stripGeometry,
+        stripMaterial,
+        notchGeometry,
+        notchMaterial,
+        bumpGeometry,
+        bumpMaterial,
+      ]) {
+        disposable.dispose();
+      }
+      triad.dispose();
+    },
+  };
+}

@@ -1,0 +1,183 @@
+/** The phone session over a fake transport: order, acks, resends after reconnects and errors. */
+import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
+import { PhoneSession, type Transport, type TransportHandlers } from "../src/phone/session";
+import type { PhoneMessage, Sample } from "../src/protocol";
+import { checkPhoneMessage } from "../src/protocol-check";
+
+class FakeServer {
+  connections: { handlers: TransportHandlers; sent: PhoneMessage[]; open: boolean }[] = [];
+
+  factory = (_url: string, handlers: TransportHandlers): Transport => {
+    const connection = { handlers, sent: [] as PhoneMessage[], open: true };
+    this.connections.push(connection);
+    return {
+      send: (text) => {
+        expect(checkPhoneMessage(text)).toEqual({ ok: true }); // every frame passes the server's rules
+        connection.sent.push(JSON.parse(text) as PhoneMessage);
+      },
+      close: () => {
+        connection.open = false;
+        handlers.onClose(1000, "");
+      },
+    };
+  };
+
+  get last() {
+    const connection = this.connections[this.connections.length - 1];
+    if (!connection) throw new Error("no connection");
+    return connection;
+  }
+
+  reply(message: object): void {
+    this.last.handlers.onMessage(JSON.stringify(message));
+  }
+
+  welcome(): void {
+    this.last.handlers.onOpen();
+    this.reply({ type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 0 });
+  }
+
+  drop(code = 1006): void {
+    this.last.open = false;
+    this.last.handlers.onClose(code, "");
+  }
+
+  types(index = this.connections.length - 1): string[] {
+    return (this.connections[index]?.sent ?? []).map((message) =>
+      message.type === "batch" ? `batch ${message.seq}` : message.type,
+    );
+  }
+}
+
+let time = 10;
+function samples(count: number): Sample[] {
+  return Array.from({ length: count }, () => {
+    time += 0.016;
+    return { t: time, a: [0, 0, 9.81], la: null, w: null, q: null };
+  });
+}
+
+let server: FakeServer;
+let session: PhoneSession;
+
+beforeEach(() => {
+  vi.useFakeTimers();
+  server = new FakeServer();
+  session = new PhoneSession({ url: "ws://x/ws/phone", deviceId: "dev-1", userAgent: "test", transport: server.factory });
+});
+
+afterEach(() => {
+  session.dispose();
+  vi.useRealTimers();
+});
+
+describe("PhoneSession", () => {
+  it("says hello, starts a trial, and sends batches only once the trial is open", () => {
+    session.start();
+    expect(session.connection).toBe("connecting");
+    server.welcome();
+    expect(session.connection).toBe("open");
+    session.addSamples(samples(3)); // before trial_started: kept
+    expect(server.types()).toEqual(["hello", "trial_start"]);
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2));
+    expect(server.types()).toEqual(["hello", "trial_start", "batch 0", "batch 1"]);
+    expect(session.trialId).toBe("T1");
+    expect(session.samplesSent).toBe(5);
+  });
+
+  it("forgets a batch when its ack arrives", () => {
+    session.start();
+    server.welcome();
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(3));
+    session.addSamples(samples(4));
+    server.reply({ type: "ack", seq: 0, samples: 3 });
+    expect(session.pending.map((batch) => batch.seq)).toEqual([1]);
+    expect(session.samplesAcked).toBe(3);
+    server.reply({ type: "ack", seq: 1, samples: 7 });
+    expect(session.pending).toEqual([]);
+    expect(session.samplesAcked).toBe(7);
+  });
+
+  it("resends unacknowledged batches in order after a reconnect", () => {
+    session.start();
+    server.welcome();
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2)); // batch 0
+    session.addSamples(samples(2)); // batch 1
+    server.reply({ type: "ack", seq: 0, samples: 2 });
+    server.drop();
+    expect(session.connection).toBe("reconnecting");
+    session.addSamples(samples(2)); // batch 2, made while offline
+    vi.advanceTimersByTime(1000);
+    expect(server.connections).toHaveLength(2);
+    server.welcome();
+    expect(server.types()).toEqual(["hello", "batch 1", "batch 2"]);
+    const hello = server.last.sent[0];
+    expect(hello?.type === "hello" && hello.device_id).toBe("dev-1");
+  });
+
+  it("opens a new trial and renumbers from 0 when the old one did not survive", () => {
+    session.start();
+    server.welcome();
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2)); // 0
+    session.addSamples(samples(2)); // 1
+    server.reply({ type: "ack", seq: 0, samples: 2 });
+    server.drop();
+    vi.advanceTimersByTime(1000);
+    server.welcome();
+    server.reply({ type: "error", code: "not_ready", message: "no trial", seq: 1 });
+    expect(server.types()).toEqual(["hello", "batch 1", "trial_start"]);
+    server.reply({ type: "trial_started", trial_id: "T2", tracker: "seed", kind: "trial" });
+    expect(server.types()).toEqual(["hello", "batch 1", "trial_start", "batch 0"]);
+    expect(session.trialId).toBe("T2");
+    session.addSamples(samples(1));
+    expect(server.types().at(-1)).toBe("batch 1");
+  });
+
+  it("sends the pending batches again after a storage error", () => {
+    session.start();
+    server.welcome();
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2)); // 0
+    session.addSamples(samples(2)); // 1
+    server.reply({ type: "error", code: "storage", message: "disk full", seq: 0 });
+    server.reply({ type: "error", code: "out_of_order", message: "expected 0", seq: 1 });
+    vi.advanceTimersByTime(1000);
+    expect(server.types()).toEqual(["hello", "trial_start", "batch 0", "batch 1", "batch 0", "batch 1"]);
+  });
+
+  it("stop sends trial_stop after the batches, and trial_stopped ends the trial", () => {
+    session.start();
+    server.welcome();
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2));
+    session.stop();
+    session.addSamples(samples(2)); // after stop: ignored
+    expect(server.types()).toEqual(["hello", "trial_start", "batch 0", "trial_stop"]);
+    server.reply({ type: "trial_stopped", trial_id: "T1", samples: 2, duration_s: 0.03 });
+    expect(session.phase).toBe("none");
+  });
+
+  it("stops reconnecting when the server refuses the protocol version", () => {
+    session.start();
+    server.last.handlers.onOpen();
+    server.reply({ type: "error", code: "protocol_version", message: "speak 1" });
+    server.drop(4002);
+    vi.advanceTimersByTime(60_000);
+    expect(server.connections).toHaveLength(1);
+    expect(session.connection).toBe("closed");
+    expect(session.protocolRefused).toBe(true);
+  });
+
+  it("drops a silent connection and reconnects", () => {
+    session.start();
+    server.welcome();
+    vi.advanceTimersByTime(session.settings.silenceTimeout + session.settings.pingInterval);
+    expect(server.connections[0]?.open).toBe(false);
+    vi.advanceTimersByTime(session.settings.maxReconnectDelay * 1.25);
+    expect(server.connections.length).toBeGreaterThan(1);
+  });
+});
