@@ -43,7 +43,8 @@ class DriftSettings:
     device_bias_sigma: float = 0.05  # m/s², accelerometer bias not removed by calibration
     rotation_tilt_sigma: float = 0.005  # rad of tilt per rad of rotation (gyro cross-axis)
     time_tilt_sigma: float = 0.002  # rad/s of tilt drift (residual gyro bias)
-    noise_density: float = 0.006  # m/s²/√Hz, accelerometer noise and browser rounding
+    noise_density: float = 0.02  # m/s²/√Hz: noise, browser rounding and attitude error,
+    # set so the 1σ covers the simulated errors (see the benchmark's coverage figures)
     offset_change_sigma: float = 0.01  # m/s², noise of the change of offsets between rests
     use_offset_change: bool = True  # condition on the change of the world offset
 

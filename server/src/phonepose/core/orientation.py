@@ -30,7 +30,7 @@ MAX_STEP = 1.0  # s; a gap longer than this (a hidden page) is integrated as thi
 @dataclass(frozen=True)
 class OrientationSettings:
     sample_time: float = NOMINAL_SAMPLE_TIME  # s, the Ts VQF is built with
-    tau_accelerometer: float = 3.0  # s, VQF's default accelerometer correction time constant
+    tau_accelerometer: float = 3.0  # s, VQF's accelerometer correction time constant
     rest_bias_estimation: bool = True  # VQF's gyro-bias estimation at rest
     motion_bias_estimation: bool = True  # VQF's gyro-bias estimation while moving
 

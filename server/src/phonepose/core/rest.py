@@ -43,7 +43,7 @@ class RestSettings:
     smoothing: float = 0.2  # s, moving average applied before the horizontal test
     horizontal_acceleration: float = 0.08  # m/s², max smoothed horizontal acceleration
     vertical_acceleration: float = 0.08  # m/s², max smoothed vertical deviation
-    minimum_move: float = 0.25  # s; a shorter gap between two rests is part of the rest
+    minimum_move: float = 0.0  # s; a shorter gap between two rests is part of the rest
 
 
 def _rolling_sum(values: Array, starts: Array) -> Array:

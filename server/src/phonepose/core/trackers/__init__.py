@@ -45,7 +45,8 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
     "xio": (
         "x-io Gait-Tracking style: Fusion AHRS, |linear acceleration| threshold for stationary, "
         "linear velocity de-drift between stationary periods",
-        _strapdown("xio", orientation="imufusion", correction="linear"),
+        _strapdown("xio", orientation="imufusion", correction="linear", rest_detector="xio",
+                   two_sided_attitude=False),
     ),
     SeedTracker.name: (SeedTracker.description, _seed),
 }

@@ -71,6 +71,7 @@ class Correction:
     start: int
     position: Array  # (M, 3) m, world
     velocity: Array  # (M, 3) m/s, world
+    orientation: Array | None = None  # (M, 4) device → world, when the tracker revises it
 
 
 @dataclass(frozen=True)
@@ -139,11 +140,14 @@ class TrajectoryBuilder:
         poses = Poses.concatenate(self._blocks)
         position = poses.position.copy()
         velocity = poses.velocity.copy()
+        orientation = poses.orientation.copy()
         for correction in self._corrections:
             stop = correction.start + correction.position.shape[0]
             position[correction.start : stop] = correction.position
             velocity[correction.start : stop] = correction.velocity
-        final = Poses(poses.t, poses.orientation, position, velocity, poses.rest)
+            if correction.orientation is not None:
+                orientation[correction.start : stop] = correction.orientation
+        final = Poses(poses.t, orientation, position, velocity, poses.rest)
         return Trajectory(poses=final, segments=list(self._segments))
 
 

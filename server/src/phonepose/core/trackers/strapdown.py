@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 
 from phonepose.core import quaternion as quat
+from phonepose.core.attitude import level, two_sided
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
 from phonepose.core.quaternion import Array
@@ -42,6 +43,7 @@ class StrapdownSettings:
     bias: Array = field(default_factory=lambda: np.zeros(3))  # m/s², device frame
     orientation: Literal["vqf", "os", "imufusion"] = "vqf"
     correction: Literal["map", "linear"] = "map"
+    rest_detector: Literal["hand", "xio"] = "hand"
     rest: RestSettings = field(default_factory=RestSettings)
     drift: DriftSettings = field(default_factory=DriftSettings)
     vqf: OrientationSettings = field(default_factory=OrientationSettings)
@@ -50,6 +52,8 @@ class StrapdownSettings:
     velocity_gate: float = 0.06  # m/s; a candidate rest reached faster than this is a cruise
     acceleration_gate: float = 0.15  # m/s², same for its acceleration against the last rest
     long_rest: float = 1.5  # s; a candidate this long is a rest whatever the gates say
+    minimum_move: float = 0.5  # s; a shorter stir between two rests moves nothing
+    two_sided_attitude: bool = True  # re-integrate each move's attitude from both rests
     # x-io's detector: moving while |f_world − g z| > threshold, held for a margin.
     xio_threshold: float = 3.0  # m/s²
     xio_margin: float = 0.1  # s
@@ -114,6 +118,11 @@ class StrapdownTracker(Tracker):
         self._force_world = np.zeros((0, 3))  # m/s², specific force in the world frame
         self._rotation = np.zeros((0, 3, 3))  # device → world
         self._speed = np.zeros(0)  # rad/s, |gyroscope|
+        self._gyroscope = np.zeros((0, 3))  # rad/s, device frame, NaN → 0
+        self._gyroscope_bias = np.zeros((0, 3))  # rad/s, the running filter's estimate
+        self._calibrated = np.zeros((0, 3))  # m/s², calibrated accelerometer, device frame
+        self._orientation_world = np.zeros((0, 4))  # the running filter's, device → world
+        self._orientation_final = np.zeros((0, 4))  # held at rests, two-sided in moves
         self._position = np.zeros((0, 3))  # m, world: final where settled, else provisional
         self._velocity = np.zeros((0, 3))
         self._flags = np.zeros(0, dtype=bool)  # rest flags of every sample so far
@@ -123,21 +132,25 @@ class StrapdownTracker(Tracker):
     def orientation_source(self) -> str:
         return "os" if self.settings.orientation == "os" else "fusion"
 
-    def _orientation(self, samples: Samples) -> Array:
+    def _orientation(self, samples: Samples, calibrated: Array) -> tuple[Array, Array]:
+        """Device → world and a gyro bias estimate (rad/s); fusions level on the *calibrated*
+        accelerometer. Sources without a bias estimate report zero."""
         s = self.settings
+        no_bias = np.zeros((len(samples), 3))
         if s.orientation == "os":
             q = samples.os_orientation
             if not np.all(np.isfinite(q)):
                 raise ValueError("this tracker needs the OS orientation (os_q* columns)")
-            return quat.normalize(q)
+            return quat.normalize(q), no_bias
         if self._imufusion is not None:
-            return self._imufusion.update(samples.t, samples.gyroscope, samples.accelerometer)
+            return self._imufusion.update(samples.t, samples.gyroscope, calibrated), no_bias
         assert self._vqf is not None
-        return self._vqf.update(samples.t, samples.gyroscope, samples.accelerometer).orientation
+        block = self._vqf.update(samples.t, samples.gyroscope, calibrated)
+        return block.orientation, block.gyroscope_bias
 
     def _rest_flags(self, samples: Samples, force_world: Array) -> Array:
         """Rest flags of every sample so far, this block's included."""
-        if self.settings.correction == "linear":
+        if self.settings.rest_detector == "xio":
             linear = np.linalg.norm(force_world - GRAVITY * UP, axis=1)
             return self._xio_rest.update(samples.t, linear)
         return self._detector.update(samples.t, samples.accelerometer, samples.gyroscope,
@@ -147,11 +160,16 @@ class StrapdownTracker(Tracker):
         """World acceleration offset over samples [start, stop) of a rest."""
         return np.asarray(np.mean(self._force_world[start:stop], axis=0) - GRAVITY * UP)
 
-    def _offset_before_move(self, rest_start: int, rest_stop: int) -> Array:
-        """The offset over the last ``offset_window`` s of a rest (fixed once the move starts)."""
+    def _window_before(self, rest_start: int, rest_stop: int) -> slice:
+        """The last ``offset_window`` s of a rest (fixed once the move starts)."""
         since = self._t[rest_stop - 1] - self.settings.offset_window
-        start = max(rest_start, int(np.searchsorted(self._t, since, side="left")))
-        return self._offset(start, rest_stop)
+        return slice(max(rest_start, int(np.searchsorted(self._t, since, side="left"))),
+                     rest_stop)
+
+    def _offset_before_move(self, rest_start: int, rest_stop: int) -> Array:
+        """The offset over the last ``offset_window`` s of a rest."""
+        window = self._window_before(rest_start, rest_stop)
+        return self._offset(window.start, window.stop)
 
     def _offset_after_move(self, rest_start: int) -> Array:
         """The offset over a rest's first 0.75 window (after the edge trim): samples that exist
@@ -175,17 +193,21 @@ class StrapdownTracker(Tracker):
     def update(self, samples: Samples) -> Update:
         s = self.settings
         n_before = self._t.shape[0]
-        orientation = self._orientation(samples)
-        rotation = quat.to_matrix(orientation)
         calibrated = (samples.accelerometer - s.bias) @ s.gain.T
+        orientation, gyroscope_bias = self._orientation(samples, calibrated)
+        rotation = quat.to_matrix(orientation)
         force_world = np.einsum("nij,nj->ni", rotation, calibrated)
         flags = self._rest_flags(samples, force_world)
         self._t = np.concatenate([self._t, samples.t])
         self._force_world = np.concatenate([self._force_world, force_world])
         self._rotation = np.concatenate([self._rotation, rotation])
-        self._speed = np.concatenate(
-            [self._speed, np.linalg.norm(np.nan_to_num(samples.gyroscope), axis=1)]
-        )
+        gyroscope = np.nan_to_num(samples.gyroscope)
+        self._speed = np.concatenate([self._speed, np.linalg.norm(gyroscope, axis=1)])
+        self._gyroscope = np.concatenate([self._gyroscope, gyroscope])
+        self._gyroscope_bias = np.concatenate([self._gyroscope_bias, gyroscope_bias])
+        self._calibrated = np.concatenate([self._calibrated, calibrated])
+        self._orientation_world = np.concatenate([self._orientation_world, orientation])
+        self._orientation_final = np.concatenate([self._orientation_final, orientation])
         self._position = np.concatenate([self._position, np.zeros((len(samples), 3))])
         self._velocity = np.concatenate([self._velocity, np.zeros((len(samples), 3))])
         self._flags = flags
@@ -220,8 +242,10 @@ class StrapdownTracker(Tracker):
         return [self._trim(start, by_start.get(start, start + 1)) for start in self._accepted]
 
     def _correction_from(self, start: int) -> Correction:
+        revised = self.settings.two_sided_attitude
         return Correction(start=start, position=self._position[start:].copy(),
-                          velocity=self._velocity[start:].copy())
+                          velocity=self._velocity[start:].copy(),
+                          orientation=self._orientation_final[start:].copy() if revised else None)
 
     def _hold(self, start: int, stop: int, position: Array) -> None:
         self._position[start:stop] = position
@@ -270,6 +294,7 @@ class StrapdownTracker(Tracker):
                     return corrections, segments
                 return corrections, segments
             self._accepted.append(first[0])
+            self._orientation_final[first[0]] = self._orientation_world[first[0]]
             if first[0] > 0:
                 self._lead_in(first[0])
                 corrections.append(self._correction_from(0))
@@ -283,6 +308,16 @@ class StrapdownTracker(Tracker):
             if verdict is None:
                 break
             if not verdict:
+                continue
+            if self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move:
+                # Too short to be a move (a twitch): the rest goes on, nothing moved.
+                base = self._position[last_start].copy()
+                self._hold(last_start, n, base)
+                self._orientation_final[last_start:n] = self._orientation_final[last_start]
+                self._accepted.append(candidate[0])
+                self._position[candidate[0]] = base
+                self._orientation_final[candidate[0]] = self._orientation_final[last_start]
+                last_start, last = candidate[0], candidate
                 continue
             segments.append(self._solve(self._trim(*last), self._trim(*candidate), last_start))
             corrections.append(self._correction_from(last_start))
@@ -310,15 +345,35 @@ class StrapdownTracker(Tracker):
         self._hold(hold_from, rest_stop, base)
         first = rest_stop - 1  # the rest's last sample: velocity ≈ 0
         move = slice(first, next_start + 1)
-        offset_start = self._offset_before_move(rest_start, rest_stop)
         t = self._t[move]
-        acceleration = self._force_world[move] - GRAVITY * UP - offset_start
+        if s.two_sided_attitude:
+            before = self._window_before(rest_start, rest_stop)
+            after = slice(next_start, self._first_window_stop(next_start))
+            start_mean = self._calibrated[before].mean(axis=0)
+            end_mean = self._calibrated[after].mean(axis=0)
+            # The heading carries over from the rest before (held there: at rest the gyro
+            # integrates only its bias); the tilt comes from each rest's accelerometer.
+            held = self._orientation_final[hold_from]
+            orientation = two_sided(t, self._gyroscope[move], held, start_mean,
+                                    self._gyroscope_bias[first], end_mean)
+            self._orientation_final[hold_from:first] = level(held, start_mean)
+            self._orientation_final[move] = orientation
+            self._orientation_final[next_start:] = orientation[-1]
+            rotation = quat.to_matrix(orientation)
+            force = np.einsum("nij,nj->ni", rotation, self._calibrated[move])
+            # Levelled at both rests: the offsets are vertical, |mean reading| − g.
+            offset_start = (float(np.linalg.norm(start_mean)) - GRAVITY) * UP
+            change = (float(np.linalg.norm(end_mean)) - float(np.linalg.norm(start_mean))) * UP
+        else:
+            rotation = self._rotation[move]
+            force = self._force_world[move]
+            offset_start = self._offset_before_move(rest_start, rest_stop)
+            change = self._offset_after_move(next_start) - offset_start
+        acceleration = force - GRAVITY * UP - offset_start
         if s.correction == "linear":
             solution = linear_dedrift(t, acceleration)
         else:
-            change = self._offset_after_move(next_start) - offset_start
-            solution = map_dedrift(t, acceleration, self._rotation[move], self._speed[move],
-                                   change, s.drift)
+            solution = map_dedrift(t, acceleration, rotation, self._speed[move], change, s.drift)
         self._position[move] = base + solution.position
         self._velocity[move] = solution.velocity
         end = self._position[next_start].copy()
@@ -341,11 +396,17 @@ class StrapdownTracker(Tracker):
         by_start = dict(self._candidates())
         start, stop = self._trim(hold_from, by_start.get(hold_from, hold_from + 1))
         base = self._position[hold_from].copy()
+        held = self._orientation_final[hold_from].copy()
         if by_start.get(hold_from, 0) == n:
             self._hold(hold_from, n, base)
+            self._orientation_final[hold_from:n] = held
             return hold_from
         self._hold(hold_from, stop, base)
         first = stop - 1
+        self._orientation_final[hold_from:stop] = held
+        # After the rest, the running filter's orientation, turned to continue from the held one.
+        turn = quat.multiply(held, quat.conjugate(self._orientation_world[first]))
+        self._orientation_final[stop:n] = quat.multiply(turn, self._orientation_world[stop:n])
         offset = self._offset_before_move(start, stop)
         velocity, position = integrate(self._t[first:], self._force_world[first:] - GRAVITY * UP
                                        - offset)
