@@ -18,15 +18,20 @@ GRAVITY = 9.80665
 
 @pytest.fixture
 def client(tmp_path: Path) -> TestClient:
-    settings = Settings(recordings=tmp_path / "recordings", web_dist=tmp_path / "no-web",
-                        https=False)
+    settings = Settings(
+        recordings=tmp_path / "recordings", web_dist=tmp_path / "no-web", https=False
+    )
     return TestClient(create_app(settings))
 
 
 def _batch(seq: int, start: int, count: int = 3) -> dict[str, Any]:
     samples = [
-        {"t": 10.0 + (start + k) / 60, "a": [0.0, 0.0, GRAVITY], "w": [0.0, 0.0, 0.0],
-         "q": [1.0, 0.0, 0.0, 0.0]}
+        {
+            "t": 10.0 + (start + k) / 60,
+            "a": [0.0, 0.0, GRAVITY],
+            "w": [0.0, 0.0, 0.0],
+            "q": [1.0, 0.0, 0.0, 0.0],
+        }
         for k in range(count)
     ]
     return {"type": "batch", "seq": seq, "samples": samples}
@@ -90,6 +95,7 @@ def test_bad_messages_get_errors_and_keep_the_trial(client: TestClient, tmp_path
         phone.send_json(_batch(5, 3))
         error = _receive_until(phone, "error")
         assert error["code"] == "out_of_order" and "expected batch 1" in error["message"]
+        assert error["seq"] == 5 and error["expected_seq"] == 1
         phone.send_json(_batch(1, 1))  # overlaps the stored samples in time
         assert _receive_until(phone, "error")["code"] == "time_backwards"
         phone.send_json(_batch(0, 0))  # a resend of an acknowledged batch

@@ -48,7 +48,10 @@ def test_error_carries_the_batch_seq() -> None:
         protocol.parse_phone_message(text)
     assert caught.value.seq == 4
     assert caught.value.to_message() == {
-        "type": "error", "code": "invalid", "seq": 4, "message": caught.value.message,
+        "type": "error",
+        "code": "invalid",
+        "seq": 4,
+        "message": caught.value.message,
     }
 
 

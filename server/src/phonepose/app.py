@@ -58,8 +58,9 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
     def list_trackers() -> dict[str, Any]:
         return {
             "default": hub.default_tracker,
-            "trackers": [{"name": n, "description": trackers.description(n)}
-                         for n in trackers.names()],
+            "trackers": [
+                {"name": n, "description": trackers.description(n)} for n in trackers.names()
+            ],
         }
 
     @app.get("/api/phones")
@@ -68,7 +69,7 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
 
     @app.get("/api/trials")
     def list_trials(archive: ArchiveDependency) -> dict[str, Any]:
-        return {"trials": archive.list()}
+        return {"trials": archive.trials()}
 
     @app.get("/api/trials/{trial_id}")
     def trial_meta(trial_id: str, archive: ArchiveDependency) -> dict[str, Any]:
@@ -83,16 +84,16 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
             path = archive.raw_path(trial_id)
         except TrialNotFound as error:
             raise HTTPException(status_code=404, detail=str(error)) from None
-        return FileResponse(path, media_type="application/x-ndjson",
-                            filename=f"{trial_id}.jsonl")
+        return FileResponse(path, media_type="application/x-ndjson", filename=f"{trial_id}.jsonl")
 
     if ca_certificate is not None:
         certificate = ca_certificate
 
         @app.get("/phonepose-ca.pem", include_in_schema=False)
         def ca() -> FileResponse:
-            return FileResponse(certificate, media_type="application/x-pem-file",
-                                filename="phonepose-ca.pem")
+            return FileResponse(
+                certificate, media_type="application/x-pem-file", filename="phonepose-ca.pem"
+            )
 
     @app.websocket("/ws/phone")
     async def phone_socket(websocket: WebSocket) -> None:

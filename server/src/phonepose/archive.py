@@ -80,7 +80,8 @@ class TrialWriter:
         )
         try:
             if self._handle is None:
-                self._handle = open(self.folder / SAMPLES, "a", encoding="utf-8")
+                # Kept open for the trial's life and closed by close(): not a `with` block.
+                self._handle = open(self.folder / SAMPLES, "a", encoding="utf-8")  # noqa: SIM115
             self._handle.write(line + "\n")
             self._handle.flush()
             os.fsync(self._handle.fileno())
@@ -161,7 +162,7 @@ class Archive:
             raise TrialNotFound(f"no trial {trial_id}") from None
         return data
 
-    def list(self) -> list[dict[str, Any]]:
+    def trials(self) -> list[dict[str, Any]]:
         """Every trial's metadata, newest first."""
         if not self.root.is_dir():
             return []

@@ -35,12 +35,19 @@ def _print_json(data: dict[str, Any]) -> None:
 
 
 def _add_serve(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = sub.add_parser("serve", help="run the live server (HTTP for the laptop, HTTPS for phones)")
+    parser = sub.add_parser(
+        "serve", help="run the live server (HTTP for the laptop, HTTPS for phones)"
+    )
     for name, field in Settings.model_fields.items():
         flag = "--" + name.replace("_", "-")
         if field.annotation is bool:
-            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction,
-                                default=None, help=field.description)
+            parser.add_argument(
+                flag,
+                dest=name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
+                help=field.description,
+            )
         else:
             parser.add_argument(flag, dest=name, default=None, help=field.description)
 
@@ -79,27 +86,58 @@ def serve(settings: Settings) -> int:
     lan = lan_addresses()
     certificate = None
     if settings.https:
-        hosts = sorted({"127.0.0.1", "localhost", *lan,
-                        *([settings.public_host] if settings.public_host else [])})
+        hosts = sorted(
+            {
+                "127.0.0.1",
+                "localhost",
+                *lan,
+                *([settings.public_host] if settings.public_host else []),
+            }
+        )
         certificate = ensure_certificate(settings.state_dir, hosts)
     app = create_app(settings, ca_certificate=certificate.ca if certificate else None)
     servers = [
-        _Server.make(uvicorn.Config(app, host=settings.http_host, port=settings.http_port,
-                                    log_level=settings.log_level, ws="websockets-sansio"))
+        _Server.make(
+            uvicorn.Config(
+                app,
+                host=settings.http_host,
+                port=settings.http_port,
+                log_level=settings.log_level,
+                ws="websockets-sansio",
+            )
+        )
     ]
     if certificate is not None:
-        servers.append(_Server.make(uvicorn.Config(
-            app, host=settings.https_host, port=settings.https_port, log_level=settings.log_level,
-            ws="websockets-sansio", lifespan="off", ssl_certfile=str(certificate.certificate),
-            ssl_keyfile=str(certificate.key))))
+        servers.append(
+            _Server.make(
+                uvicorn.Config(
+                    app,
+                    host=settings.https_host,
+                    port=settings.https_port,
+                    log_level=settings.log_level,
+                    ws="websockets-sansio",
+                    lifespan="off",
+                    ssl_certfile=str(certificate.certificate),
+                    ssl_keyfile=str(certificate.key),
+                )
+            )
+        )
 
     laptop, phone = _urls(settings, lan)
-    lines = ["", "phonepose is running.", f"  Laptop viewer:  {laptop}",
-             f"  Phone on this machine: {laptop}phone/"]
+    lines = [
+        "",
+        "phonepose is running.",
+        f"  Laptop viewer:  {laptop}",
+        f"  Phone on this machine: {laptop}phone/",
+    ]
     if phone:
-        lines += [f"  Phone on the same Wi-Fi: {phone}",
-                  f"  (certificate authority for phones: {phone.replace('/phone/', '')}"
-                  "/phonepose-ca.pem)", "", terminal_qr(phone)]
+        lines += [
+            f"  Phone on the same Wi-Fi: {phone}",
+            f"  (certificate authority for phones: {phone.replace('/phone/', '')}"
+            "/phonepose-ca.pem)",
+            "",
+            terminal_qr(phone),
+        ]
     else:
         lines += ["  HTTPS is off: phones on the LAN get no motion events over plain HTTP."]
     if settings.https and settings.https_host not in ("127.0.0.1", "localhost", "::1"):
@@ -149,25 +187,51 @@ def frame_vectors() -> dict[str, Any]:
     from phonepose.core import frames
 
     rng = np.random.default_rng(2026)
-    angles = [(0.0, 0.0, 0.0), (90.0, 0.0, 0.0), (0.0, 90.0, 0.0), (0.0, 0.0, 45.0),
-              (0.0, -90.0, 0.0), (180.0, 45.0, -30.0), (359.9, -179.9, 89.9), (30.0, 60.0, -60.0)]
-    angles += [(float(a), float(b), float(g)) for a, b, g in zip(
-        rng.uniform(0, 360, 24).round(1), rng.uniform(-180, 180, 24).round(1),
-        rng.uniform(-90, 90, 24).round(1), strict=True)]
+    angles = [
+        (0.0, 0.0, 0.0),
+        (90.0, 0.0, 0.0),
+        (0.0, 90.0, 0.0),
+        (0.0, 0.0, 45.0),
+        (0.0, -90.0, 0.0),
+        (180.0, 45.0, -30.0),
+        (359.9, -179.9, 89.9),
+        (30.0, 60.0, -60.0),
+    ]
+    angles += [
+        (float(a), float(b), float(g))
+        for a, b, g in zip(
+            rng.uniform(0, 360, 24).round(1),
+            rng.uniform(-180, 180, 24).round(1),
+            rng.uniform(-90, 90, 24).round(1),
+            strict=True,
+        )
+    ]
     orientation = []
     for alpha, beta, gamma in angles:
-        q = frames.orientation_from_w3c_angles(alpha, beta, gamma)
-        orientation.append({"alpha": alpha, "beta": beta, "gamma": gamma,
-                            "q": [round(float(v), 15) for v in q]})
-    rates = [(0.0, 0.0, 0.0), (90.0, 0.0, 0.0), (0.0, -45.5, 0.0), (0.0, 0.0, 180.0),
-             (12.3, -4.5, 67.8)]
-    rotation_rate = [{"deg_s": list(r),
-                      "rad_s": [round(float(v), 15) for v in frames.angular_rate_from_w3c(r)]}
-                     for r in rates]
+        q = frames.orientation_from_w3c_angles(
+            np.asarray(alpha), np.asarray(beta), np.asarray(gamma)
+        )
+        orientation.append(
+            {"alpha": alpha, "beta": beta, "gamma": gamma, "q": [round(float(v), 15) for v in q]}
+        )
+    rates = [
+        (0.0, 0.0, 0.0),
+        (90.0, 0.0, 0.0),
+        (0.0, -45.5, 0.0),
+        (0.0, 0.0, 180.0),
+        (12.3, -4.5, 67.8),
+    ]
+    rotation_rate = [
+        {
+            "deg_s": list(r),
+            "rad_s": [round(float(v), 15) for v in frames.angular_rate_from_w3c(np.asarray(r))],
+        }
+        for r in rates
+    ]
     return {
         "about": "deviceorientation alpha/beta/gamma (deg, intrinsic Z-X'-Y'') -> quaternion "
-                 "[w,x,y,z] device->earth, w >= 0; rotationRate alpha/beta/gamma (deg/s, about "
-                 "x/y/z) -> [x,y,z] rad/s. Made by `phonepose vectors --write`.",
+        "[w,x,y,z] device->earth, w >= 0; rotationRate alpha/beta/gamma (deg/s, about "
+        "x/y/z) -> [x,y,z] rad/s. Made by `phonepose vectors --write`.",
         "orientation": orientation,
         "rotation_rate": rotation_rate,
     }
@@ -211,8 +275,9 @@ def _read_calibration(path: str | None) -> Any:
     except OSError as error:
         raise BadInput(f"{path}: {error.strerror}") from None
     except (ValueError, KeyError, TypeError) as error:
-        raise BadInput(f"{path}: not a calibration written by `phonepose calibrate` ({error})"
-                       ) from None
+        raise BadInput(
+            f"{path}: not a calibration written by `phonepose calibrate` ({error})"
+        ) from None
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -240,9 +305,13 @@ def _calibrate(args: argparse.Namespace) -> int:
     recording = _read_recording(args.input)
     samples = recording.samples
     try:
-        result = calibrate(samples.t, samples.accelerometer,
-                           samples.gyroscope if samples.has_gyroscope else None,
-                           method=args.method, min_duration_s=args.min_pose)
+        result = calibrate(
+            samples.t,
+            samples.accelerometer,
+            samples.gyroscope if samples.has_gyroscope else None,
+            method=args.method,
+            min_duration_s=args.min_pose,
+        )
     except CalibrationError as error:
         raise BadInput(f"{args.input}: {error}") from None
     _print_json(result.to_json())
@@ -254,11 +323,17 @@ def _simulate(args: argparse.Namespace) -> int:
     from phonepose.core import simulate
 
     if args.trajectory in simulate.CALIBRATION_METHODS:
-        recording = simulate.simulate_calibration(args.trajectory, seed=args.seed,
-                                                  rate_hz=args.rate, ideal=args.ideal)
+        recording = simulate.simulate_calibration(
+            args.trajectory, seed=args.seed, rate_hz=args.rate, ideal=args.ideal
+        )
     elif args.trajectory in simulate.TRAJECTORIES:
-        recording = simulate.simulate(args.trajectory, seed=args.seed, rate_hz=args.rate,
-                                      ideal=args.ideal, hand=not args.table)
+        recording = simulate.simulate(
+            args.trajectory,
+            seed=args.seed,
+            rate_hz=args.rate,
+            ideal=args.ideal,
+            hand=not args.table,
+        )
     else:
         known = ", ".join((*simulate.TRAJECTORIES, *simulate.CALIBRATION_METHODS))
         raise BadInput(f"unknown trajectory {args.trajectory!r}; known: {known}")
@@ -266,9 +341,16 @@ def _simulate(args: argparse.Namespace) -> int:
     out.write_text(write_csv(recording), encoding="utf-8")
     sidecar = out.with_suffix(".json")
     sidecar.write_text(json.dumps(recording.metadata, indent=2) + "\n", encoding="utf-8")
-    _print_json({"csv": str(out), "metadata": str(sidecar), "samples": len(recording.samples),
-                 "trajectory": args.trajectory, "seed": args.seed,
-                 "moves": recording.metadata.get("moves", [])})
+    _print_json(
+        {
+            "csv": str(out),
+            "metadata": str(sidecar),
+            "samples": len(recording.samples),
+            "trajectory": args.trajectory,
+            "seed": args.seed,
+            "moves": recording.metadata.get("moves", []),
+        }
+    )
     return 0
 
 
@@ -287,22 +369,33 @@ def build_parser() -> argparse.ArgumentParser:
     replay = sub.add_parser("replay", help="run a tracker over a canonical CSV recording")
     replay.add_argument("input", help="canonical CSV (t, ax..az, wx..wz, optional os_q*, truth)")
     replay.add_argument("--tracker", default=None, help="tracker name (default: the best)")
-    replay.add_argument("--calibration", default=None,
-                        help="a JSON printed by `phonepose calibrate`")
+    replay.add_argument(
+        "--calibration", default=None, help="a JSON printed by `phonepose calibrate`"
+    )
     replay.add_argument("--json", action="store_true", help="print JSON (the only output)")
-    replay.add_argument("--trajectory", default=None,
-                        help="also write t,px,py,pz,qw,qx,qy,qz for every row to this CSV")
+    replay.add_argument(
+        "--trajectory",
+        default=None,
+        help="also write t,px,py,pz,qw,qx,qy,qz for every row to this CSV",
+    )
 
     calibrate = sub.add_parser("calibrate", help="accelerometer calibration from resting poses")
     calibrate.add_argument("input", help="canonical CSV of the phone resting in poses")
     calibrate.add_argument("--method", choices=["auto", "four-pose", "six-face"], default="auto")
-    calibrate.add_argument("--min-pose", type=float, default=2.0,
-                           help="s, the shortest still pose that counts (default 2)")
+    calibrate.add_argument(
+        "--min-pose",
+        type=float,
+        default=2.0,
+        help="s, the shortest still pose that counts (default 2)",
+    )
     calibrate.add_argument("--json", action="store_true", help="print JSON (the only output)")
 
     simulate = sub.add_parser("simulate", help="write a simulated recording with truth")
-    simulate.add_argument("trajectory", help="semicircle, line_1m, line_30cm, l_shape, "
-                          "figure8_tilt, rotation_in_place, four-pose or six-face")
+    simulate.add_argument(
+        "trajectory",
+        help="semicircle, line_1m, line_30cm, l_shape, "
+        "figure8_tilt, rotation_in_place, four-pose or six-face",
+    )
     simulate.add_argument("--seed", type=int, default=0)
     simulate.add_argument("--rate", type=float, default=60.0, help="Hz (default 60)")
     simulate.add_argument("--ideal", action="store_true", help="no sensor or delivery errors")
@@ -313,27 +406,38 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("what", choices=["accuracy", "speed", "load"])
     bench.add_argument("--quick", action="store_true", help="fewer seeds: under a minute")
     bench.add_argument("--seeds", type=int, default=None, help="Monte-Carlo seeds per case")
-    bench.add_argument("--first-seed", type=int, default=1000,
-                       help="first seed (fresh seeds, not the ones tuned on)")
-    bench.add_argument("--datasets", default=None,
-                       help="folder of real recordings (default ../shared/datasets if present)")
-    bench.add_argument("--report", default="bench-results",
-                       help="folder for the report (markdown and figures)")
+    bench.add_argument(
+        "--first-seed",
+        type=int,
+        default=1000,
+        help="first seed (fresh seeds, not the ones tuned on)",
+    )
+    bench.add_argument(
+        "--datasets",
+        default=None,
+        help="folder of real recordings (default ../shared/datasets if present)",
+    )
+    bench.add_argument(
+        "--report", default="bench-results", help="folder for the report (markdown and figures)"
+    )
     bench.add_argument("--phones", type=int, default=100)
     bench.add_argument("--seconds", type=float, default=10.0)
     bench.add_argument("--json", action="store_true", help="print JSON")
     schema = sub.add_parser("schema", help="print the protocol's JSON Schema")
-    schema.add_argument("--write", action="store_true",
-                        help="also write shared/protocol/schema.json")
+    schema.add_argument(
+        "--write", action="store_true", help="also write shared/protocol/schema.json"
+    )
     vectors = sub.add_parser("vectors", help="print the frame-conversion test vectors")
-    vectors.add_argument("--write", action="store_true",
-                         help="also write shared/vectors/frames.json")
+    vectors.add_argument(
+        "--write", action="store_true", help="also write shared/vectors/frames.json"
+    )
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
+    )
     args = build_parser().parse_args(argv)
     if args.command == "serve":
         overrides = {name: getattr(args, name) for name in Settings.model_fields}
@@ -349,8 +453,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _schema(args)
     if args.command == "vectors":
         return _vectors(args)
-    commands = {"replay": _replay, "calibrate": _calibrate, "simulate": _simulate,
-                "bench": _bench}
+    commands = {"replay": _replay, "calibrate": _calibrate, "simulate": _simulate, "bench": _bench}
     try:
         return commands[args.command](args)
     except BadInput as error:

@@ -293,12 +293,17 @@ class Hub:
             )
         except ArchiveError as error:
             raise ProtocolError("storage", str(error)) from None
-        phone.trial = Trial(writer=writer, tracker=trackers.create(name), tracker_name=name,
-                            kind=message.kind)
+        phone.trial = Trial(
+            writer=writer, tracker=trackers.create(name), tracker_name=name, kind=message.kind
+        )
         phone.sample_times.clear()
         log.info("trial %s started by %s (%s)", writer.trial_id, phone.phone_id, name)
-        return {"type": "trial_started", "trial_id": writer.trial_id, "tracker": name,
-                "kind": message.kind}
+        return {
+            "type": "trial_started",
+            "trial_id": writer.trial_id,
+            "tracker": name,
+            "kind": message.kind,
+        }
 
     def _close_trial(self, phone: Phone, *, status: str) -> dict[str, Any]:
         trial = phone.trial
@@ -309,13 +314,21 @@ class Hub:
         duration = (last - first) if first is not None and last is not None else 0.0
         final = trial.last_pose["p"] if trial.last_pose else [0.0, 0.0, 0.0]
         try:
-            trial.writer.close(status=status, duration_s=duration, final_position_m=final,
-                               orientation_source=trial.tracker.orientation_source)
+            trial.writer.close(
+                status=status,
+                duration_s=duration,
+                final_position_m=final,
+                orientation_source=trial.tracker.orientation_source,
+            )
         except ArchiveError as error:
             log.error("trial %s: %s", trial.trial_id, error)
         log.info("trial %s %s: %d samples", trial.trial_id, status, trial.samples)
-        return {"type": "trial_stopped", "trial_id": trial.trial_id, "samples": trial.samples,
-                "duration_s": duration}
+        return {
+            "type": "trial_stopped",
+            "trial_id": trial.trial_id,
+            "samples": trial.samples,
+            "duration_s": duration,
+        }
 
     def _stop_trial(self, phone: Phone) -> dict[str, Any]:
         if phone.trial is None:
@@ -334,7 +347,10 @@ class Hub:
             return
         if batch.seq > trial.next_seq:
             raise ProtocolError(
-                "out_of_order", f"expected batch {trial.next_seq}, got {batch.seq}", seq=batch.seq
+                "out_of_order",
+                f"expected batch {trial.next_seq}, got {batch.seq}",
+                seq=batch.seq,
+                extra={"expected_seq": trial.next_seq},
             )
         if trial.last_t is not None and batch.samples[0].t <= trial.last_t:
             raise ProtocolError(
@@ -363,9 +379,9 @@ class Hub:
                 if viewer.wants(phone.phone_id):
                     viewer.post_pose(pose)
 
-    def _track(self, phone: Phone, trial: Trial, batch: Batch, received: float) -> (
-        dict[str, Any] | None
-    ):
+    def _track(
+        self, phone: Phone, trial: Trial, batch: Batch, received: float
+    ) -> dict[str, Any] | None:
         try:
             update = trial.tracker.update(samples_from_batch(batch))
         except Exception:  # a tracker bug must not lose the stream; the data is already stored

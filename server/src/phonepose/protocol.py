@@ -18,6 +18,7 @@ The JSON Schema in ``shared/protocol/schema.json`` is generated from these model
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from typing import Annotated, Any, Literal
@@ -35,14 +36,28 @@ MAX_TIME = 1e9  # s; an event timestamp is time since page load
 class ProtocolError(Exception):
     """A message that cannot be accepted; ``code`` is stable, ``message`` is for people."""
 
-    def __init__(self, code: str, message: str, *, seq: int | None = None) -> None:
+    def __init__(
+        self,
+        code: str,
+        message: str,
+        *,
+        seq: int | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
         super().__init__(message)
         self.code = code
         self.message = message
         self.seq = seq
+        # Machine-readable details a client acts on (out_of_order: expected_seq).
+        self.extra = dict(extra or {})
 
     def to_message(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"type": "error", "code": self.code, "message": self.message}
+        out: dict[str, Any] = {
+            **self.extra,
+            "type": "error",
+            "code": self.code,
+            "message": self.message,
+        }
         if self.seq is not None:
             out["seq"] = self.seq
         return out
@@ -90,7 +105,6 @@ class Sample(_Message):
     def _acceleration(cls, value: list[float] | None) -> list[float] | None:
         return _check_magnitude(value, MAX_ABS_ACCELERATION, "acceleration")
 
-
     @field_validator("w")
     @classmethod
     def _rate(cls, value: list[float] | None) -> list[float] | None:
@@ -132,7 +146,7 @@ class Batch(_Message):
     @field_validator("samples")
     @classmethod
     def _increasing(cls, samples: list[Sample]) -> list[Sample]:
-        for earlier, later in zip(samples, samples[1:], strict=False):
+        for earlier, later in itertools.pairwise(samples):
             if later.t <= earlier.t:
                 raise ValueError("sample times must increase strictly within a batch")
         return samples

@@ -12,6 +12,7 @@ at the rests' edges give the displacement.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,10 +22,10 @@ from phonepose.core import quaternion as quat
 from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration
 from phonepose.core.orientation import FusedOrientation
+from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestDetector, rest_intervals
 from phonepose.core.samples import Recording, Samples
 from phonepose.core.trackers.base import Poses, Segment, StartFrame, Trajectory, run
-from phonepose.core.quaternion import Array
 
 REST_RULE = (
     "a rest is where a 0.4 s window of samples is still (accelerometer and gyro steady, "
@@ -50,12 +51,13 @@ class Replay:
             "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
             "final_position_m": [float(v) for v in self.trajectory.position[-1]],
             "final_orientation": [float(v) for v in self.trajectory.orientation[-1]],
-            "path_length_m": float(np.sum(np.linalg.norm(
-                np.diff(self.trajectory.position, axis=0), axis=1))),
+            "path_length_m": float(
+                np.sum(np.linalg.norm(np.diff(self.trajectory.position, axis=0), axis=1))
+            ),
             "segments": self.segments,
             "rest_rule": REST_RULE,
             "frame": "start frame: origin at the first sample, z up, x along the device's "
-                     "initial horizontal x axis",
+            "initial horizontal x axis",
         }
 
     def trajectory_csv(self) -> str:
@@ -74,15 +76,20 @@ def _fallback_segments(samples: Samples, poses: Poses) -> list[Segment]:
     flags = detector.update(samples.t, samples.accelerometer, samples.gyroscope, force)
     intervals = rest_intervals(flags, samples.t, detector.settings.minimum_move)
     out = []
-    for (_, stop), (start, _) in zip(intervals, intervals[1:], strict=False):
+    for (_, stop), (start, _) in itertools.pairwise(intervals):
         first = stop - 1
         segment_positions = poses.position[first : start + 1]
-        out.append(Segment(
-            start=first, stop=start + 1,
-            displacement=poses.position[start] - poses.position[first],
-            displacement_sigma=np.full((3, 3), np.nan),
-            path_length=float(np.sum(np.linalg.norm(np.diff(segment_positions, axis=0), axis=1))),
-        ))
+        out.append(
+            Segment(
+                start=first,
+                stop=start + 1,
+                displacement=poses.position[start] - poses.position[first],
+                displacement_sigma=np.full((3, 3), np.nan),
+                path_length=float(
+                    np.sum(np.linalg.norm(np.diff(segment_positions, axis=0), axis=1))
+                ),
+            )
+        )
     return out
 
 
@@ -103,13 +110,19 @@ def _segment_json(segment: Segment, t: Array, frame: StartFrame) -> dict[str, An
         direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
         out["displacement_sigma_m"] = [float(v) for v in sigma_axes]
         out["displacement_covariance_m2"] = [[float(v) for v in row] for row in covariance]
-        out["distance_sigma_m"] = float(np.sqrt(max(direction @ covariance @ direction, 0.0)))
+        out["distance_sigma_m"] = float(
+            np.sqrt(max(float(direction @ covariance @ direction), 0.0))
+        )
     return out
 
 
-def replay(recording: Recording, tracker_name: str | None = None, *,
-           calibration: AccelerometerCalibration | None = None,
-           chunk: int | None = None) -> Replay:
+def replay(
+    recording: Recording,
+    tracker_name: str | None = None,
+    *,
+    calibration: AccelerometerCalibration | None = None,
+    chunk: int | None = None,
+) -> Replay:
     """Run a tracker over every sample (in blocks of ``chunk``, or at once)."""
     name = tracker_name or trackers.default_name()
     tracker = trackers.create(

@@ -25,7 +25,8 @@ class Settings(BaseModel):
     http_port: int = Field(8000, ge=0, le=65535, description="port of the plain-HTTP server")
     https: bool = Field(True, description="also serve HTTPS for phones on the LAN")
     https_host: str = Field(
-        "0.0.0.0", description="address of the HTTPS server; 0.0.0.0 answers on the LAN and 127.0.0.1"
+        "0.0.0.0",
+        description="address of the HTTPS server; 0.0.0.0 answers on the LAN and 127.0.0.1",
     )
     https_port: int = Field(8443, ge=0, le=65535, description="port of the HTTPS server")
     recordings: Path = Field(Path("recordings"), description="the trial archive folder")

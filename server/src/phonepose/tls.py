@@ -81,8 +81,12 @@ def ensure_certificate(folder: Path, hosts: list[str]) -> CertificatePaths:
         ca_key = loaded
     else:
         ca_key = ec.generate_private_key(ec.SECP256R1())
-        name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "phonepose local CA"),
-                          x509.NameAttribute(NameOID.ORGANIZATION_NAME, "phonepose")])
+        name = x509.Name(
+            [
+                x509.NameAttribute(NameOID.COMMON_NAME, "phonepose local CA"),
+                x509.NameAttribute(NameOID.ORGANIZATION_NAME, "phonepose"),
+            ]
+        )
         ca_cert = (
             x509.CertificateBuilder()
             .subject_name(name)
@@ -93,10 +97,17 @@ def ensure_certificate(folder: Path, hosts: list[str]) -> CertificatePaths:
             .not_valid_after(now + datetime.timedelta(days=CA_DAYS))
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
             .add_extension(
-                x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                              content_commitment=False, key_encipherment=False,
-                              data_encipherment=False, key_agreement=False,
-                              encipher_only=False, decipher_only=False),
+                x509.KeyUsage(
+                    digital_signature=True,
+                    key_cert_sign=True,
+                    crl_sign=True,
+                    content_commitment=False,
+                    key_encipherment=False,
+                    data_encipherment=False,
+                    key_agreement=False,
+                    encipher_only=False,
+                    decipher_only=False,
+                ),
                 critical=True,
             )
             .sign(ca_key, hashes.SHA256())
@@ -122,8 +133,9 @@ def ensure_certificate(folder: Path, hosts: list[str]) -> CertificatePaths:
         .not_valid_after(now + datetime.timedelta(days=SERVER_DAYS))
         .add_extension(x509.SubjectAlternativeName(_names(sorted(wanted))), critical=False)
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH]),
-                       critical=False)
+        .add_extension(
+            x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH]), critical=False
+        )
         .sign(ca_key, hashes.SHA256())
     )
     _write_private(paths.key, _key_bytes(key))

@@ -25,8 +25,7 @@ def test_hand_computed_push() -> None:
     # v = 0, 0.1, 0.2, 0.2 m/s and p += v·dt: 0, 0.01, 0.03, 0.05 m.
     trajectory = base.run(SeedTracker(), _flat(4, 0.1, [0.0, 1.0, 1.0, 0.0]))
     np.testing.assert_allclose(trajectory.poses.velocity[:, 0], [0.0, 0.1, 0.2, 0.2], atol=1e-12)
-    np.testing.assert_allclose(trajectory.poses.position[:, 0], [0.0, 0.01, 0.03, 0.05],
-                               atol=1e-12)
+    np.testing.assert_allclose(trajectory.poses.position[:, 0], [0.0, 0.01, 0.03, 0.05], atol=1e-12)
     np.testing.assert_allclose(trajectory.poses.position[:, 1:], 0.0, atol=1e-12)
 
 

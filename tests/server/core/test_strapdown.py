@@ -5,22 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
 from phonepose.core.calibration import calibrate
+from phonepose.core.orientation import FusedOrientation
 from phonepose.core.rest import RestDetector
 from phonepose.core.samples import Recording
 from phonepose.core.trackers import create
 from phonepose.core.trackers.base import StartFrame, Trajectory, run
-from phonepose.core.orientation import FusedOrientation
-from phonepose.core import quaternion as quat
 
 
 def _calibrated(name: str, seed: int) -> tuple[Recording, object]:
     phone = sim.draw_phone(seed)
     recording = sim.simulate(name, seed=seed, phone=phone)
     poses = sim.simulate_calibration("six-face", seed=seed, phone=phone)
-    calibration = calibrate(poses.samples.t, poses.samples.accelerometer,
-                            poses.samples.gyroscope, method="six-face")
+    calibration = calibrate(
+        poses.samples.t, poses.samples.accelerometer, poses.samples.gyroscope, method="six-face"
+    )
     return recording, calibration
 
 
@@ -48,11 +49,17 @@ def test_the_thesis_method_stays_the_baseline() -> None:
     errors = []
     for seed in range(4):
         recording, calibration = _calibrated("semicircle", seed)
-        best = run(create("smoother", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
-                   recording.samples)
-        seed_trajectory = run(create("seed", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
-                              recording.samples)
-        errors.append((_endpoint_error(recording, best), _endpoint_error(recording, seed_trajectory)))
+        best = run(
+            create("smoother", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
+            recording.samples,
+        )
+        seed_trajectory = run(
+            create("seed", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
+            recording.samples,
+        )
+        errors.append(
+            (_endpoint_error(recording, best), _endpoint_error(recording, seed_trajectory))
+        )
     best_errors, seed_errors = np.array(errors).T
     # The thesis's method is off by tens of cm on a 1 m chord; ours by far less.
     assert np.median(seed_errors) > 0.3
@@ -97,8 +104,10 @@ def test_candidate_rests_include_the_cruise_but_not_the_pushes() -> None:
 
 def test_segments_carry_an_uncertainty() -> None:
     recording, calibration = _calibrated("line_30cm", 1)
-    trajectory = run(create("smoother", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
-                     recording.samples)
+    trajectory = run(
+        create("smoother", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
+        recording.samples,
+    )
     (segment,) = trajectory.segments
     sigma = np.sqrt(np.diag(segment.displacement_sigma))
     assert np.all(sigma > 0.001) and np.all(sigma < 0.05)

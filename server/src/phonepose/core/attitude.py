@@ -65,5 +65,4 @@ def two_sided(
     tilt = quat.to_rotation_vector(quat.from_two_vectors(measured_up, UP))  # world frame
     span = t[-1] - t[0]
     weight = (t - t[0]) / span if span > 0 else np.zeros_like(t)
-    return quat.normalize(quat.multiply(quat.from_rotation_vector(weight[:, None] * tilt),
-                                        forward))
+    return quat.normalize(quat.multiply(quat.from_rotation_vector(weight[:, None] * tilt), forward))

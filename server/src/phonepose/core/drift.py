@@ -81,8 +81,9 @@ def linear_dedrift(t: Array, acceleration_world: Array) -> MoveSolution:
     return MoveSolution(velocity, position, np.full((3, 3), np.nan))
 
 
-def _error_bases(t: Array, rotation_world: Array, angular_speed: Array,
-                 s: DriftSettings) -> tuple[Array, Array, Array]:
+def _error_bases(
+    t: Array, rotation_world: Array, angular_speed: Array, s: DriftSettings
+) -> tuple[Array, Array, Array]:
     """Acceleration error bases A (n, 3, p), with their integrals B and the prior sigmas (p,)."""
     n = t.shape[0]
     tau = t - t[0]
@@ -125,7 +126,7 @@ def map_dedrift(
     duration = float(tau[-1])
     a, b, sigmas = _error_bases(t, rotation_world, angular_speed, s)
     # The initial velocity: no acceleration, a constant velocity error.
-    n, _, p = a.shape
+    n = a.shape[0]
     a = np.concatenate([a, np.zeros((n, 3, 3))], axis=-1)
     b = np.concatenate([b, np.broadcast_to(np.eye(3), (n, 3, 3))], axis=-1)
     sigmas = np.concatenate([sigmas, np.full(3, s.initial_velocity_sigma)])

@@ -48,9 +48,12 @@ class FusedOrientation:
     def __init__(self, settings: OrientationSettings | None = None) -> None:
         self.settings = settings or OrientationSettings()
         s = self.settings
-        self._filter = vqf.VQF(s.sample_time, tauAcc=s.tau_accelerometer,
-                               restBiasEstEnabled=s.rest_bias_estimation,
-                               motionBiasEstEnabled=s.motion_bias_estimation)
+        self._filter = vqf.VQF(
+            s.sample_time,
+            tauAcc=s.tau_accelerometer,
+            restBiasEstEnabled=s.rest_bias_estimation,
+            motionBiasEstEnabled=s.motion_bias_estimation,
+        )
         self._last_t: float | None = None
 
     def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> OrientationBlock:

@@ -37,12 +37,12 @@ def multiply(p: Array, q: Array) -> Array:
 def conjugate(q: Array) -> Array:
     """The inverse rotation of a unit quaternion."""
     q = np.asarray(q, dtype=np.float64)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return np.asarray(q * np.array([1.0, -1.0, -1.0, -1.0]))
 
 
 def normalize(q: Array) -> Array:
     q = np.asarray(q, dtype=np.float64)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.asarray(q / np.linalg.norm(q, axis=-1, keepdims=True))
 
 
 def canonical(q: Array) -> Array:
@@ -97,23 +97,47 @@ def from_matrix(matrix: Array) -> Array:
         if index == 0:
             s = 2.0 * np.sqrt(1.0 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2])
             out[rows] = np.stack(
-                [0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s,
-                 (r[:, 1, 0] - r[:, 0, 1]) / s], -1)
+                [
+                    0.25 * s,
+                    (r[:, 2, 1] - r[:, 1, 2]) / s,
+                    (r[:, 0, 2] - r[:, 2, 0]) / s,
+                    (r[:, 1, 0] - r[:, 0, 1]) / s,
+                ],
+                -1,
+            )
         elif index == 1:
             s = 2.0 * np.sqrt(1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2])
             out[rows] = np.stack(
-                [(r[:, 2, 1] - r[:, 1, 2]) / s, 0.25 * s, (r[:, 0, 1] + r[:, 1, 0]) / s,
-                 (r[:, 0, 2] + r[:, 2, 0]) / s], -1)
+                [
+                    (r[:, 2, 1] - r[:, 1, 2]) / s,
+                    0.25 * s,
+                    (r[:, 0, 1] + r[:, 1, 0]) / s,
+                    (r[:, 0, 2] + r[:, 2, 0]) / s,
+                ],
+                -1,
+            )
         elif index == 2:
             s = 2.0 * np.sqrt(1.0 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2])
             out[rows] = np.stack(
-                [(r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 0, 1] + r[:, 1, 0]) / s, 0.25 * s,
-                 (r[:, 1, 2] + r[:, 2, 1]) / s], -1)
+                [
+                    (r[:, 0, 2] - r[:, 2, 0]) / s,
+                    (r[:, 0, 1] + r[:, 1, 0]) / s,
+                    0.25 * s,
+                    (r[:, 1, 2] + r[:, 2, 1]) / s,
+                ],
+                -1,
+            )
         else:
             s = 2.0 * np.sqrt(1.0 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2])
             out[rows] = np.stack(
-                [(r[:, 1, 0] - r[:, 0, 1]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s,
-                 (r[:, 1, 2] + r[:, 2, 1]) / s, 0.25 * s], -1)
+                [
+                    (r[:, 1, 0] - r[:, 0, 1]) / s,
+                    (r[:, 0, 2] + r[:, 2, 0]) / s,
+                    (r[:, 1, 2] + r[:, 2, 1]) / s,
+                    0.25 * s,
+                ],
+                -1,
+            )
     out = canonical(normalize(out))
     return out[0] if single else out
 
@@ -153,7 +177,7 @@ def to_rotation_vector(q: Array) -> Array:
 def angle_between(p: Array, q: Array) -> Array:
     """The angle (rad, in [0, π]) of the rotation that takes p to q."""
     d = np.abs(np.sum(normalize(p) * normalize(q), axis=-1))
-    return 2.0 * np.arccos(np.clip(d, -1.0, 1.0))
+    return np.asarray(2.0 * np.arccos(np.clip(d, -1.0, 1.0)))
 
 
 def tilt_angle_between(p: Array, q: Array) -> Array:
@@ -165,7 +189,7 @@ def tilt_angle_between(p: Array, q: Array) -> Array:
     up_p = rotate(conjugate(p), z)
     up_q = rotate(conjugate(q), z)
     cos = np.clip(np.sum(up_p * up_q, axis=-1), -1.0, 1.0)
-    return np.arccos(cos)
+    return np.asarray(np.arccos(cos))
 
 
 def yaw(q: Array) -> Array:

@@ -28,10 +28,14 @@ specific force.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from phonepose.core.quaternion import Array
+
+Index = NDArray[np.integer[Any]]  # sample indices
 
 
 @dataclass(frozen=True)
@@ -46,13 +50,13 @@ class RestSettings:
     minimum_move: float = 0.0  # s; a shorter gap between two rests is part of the rest
 
 
-def _rolling_sum(values: Array, starts: Array) -> Array:
+def _rolling_sum(values: Array, starts: Index) -> Array:
     """sum(values[starts[k] .. k]) for every k, by cumulative sums."""
     c = np.concatenate([np.zeros((1, *values.shape[1:])), np.cumsum(values, axis=0)])
-    return c[np.arange(values.shape[0]) + 1] - c[starts]
+    return np.asarray(c[np.arange(values.shape[0]) + 1] - c[starts])
 
 
-def _rolling_max(values: Array, starts: Array) -> Array:
+def _rolling_max(values: Array, starts: Index) -> Array:
     """max(values[starts[k] .. k]) for every k (windows of a few dozen samples)."""
     n = values.shape[0]
     longest = int(np.max(np.arange(n) - starts)) + 1 if n else 1
@@ -82,8 +86,7 @@ class RestDetector:
         self._ready = 0  # buffer index from which still flags are still to be computed
         self.rest = np.zeros(0, dtype=bool)
 
-    def update(self, t: Array, accelerometer: Array, gyroscope: Array,
-               force_world: Array) -> Array:
+    def update(self, t: Array, accelerometer: Array, gyroscope: Array, force_world: Array) -> Array:
         s = self.settings
         n_new = t.shape[0]
         t_all = np.concatenate([self._t, t])
@@ -98,8 +101,9 @@ class RestDetector:
 
         def std(x: Array) -> Array:
             mean = _rolling_sum(x, starts) / count
-            return np.asarray(np.sqrt(np.maximum(_rolling_sum(x * x, starts) / count
-                                                 - mean * mean, 0.0)))
+            return np.asarray(
+                np.sqrt(np.maximum(_rolling_sum(x * x, starts) / count - mean * mean, 0.0))
+            )
 
         still = t_all - t_all[starts] >= 0.75 * s.window
         still &= std(a_all).max(axis=1) < s.accelerometer_std

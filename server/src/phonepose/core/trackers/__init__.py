@@ -45,8 +45,13 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
     "xio": (
         "x-io Gait-Tracking style: Fusion AHRS, |linear acceleration| threshold for stationary, "
         "linear velocity de-drift between stationary periods",
-        _strapdown("xio", orientation="imufusion", correction="linear", rest_detector="xio",
-                   two_sided_attitude=False),
+        _strapdown(
+            "xio",
+            orientation="imufusion",
+            correction="linear",
+            rest_detector="xio",
+            two_sided_attitude=False,
+        ),
     ),
     SeedTracker.name: (SeedTracker.description, _seed),
 }
@@ -67,5 +72,7 @@ def description(name: str) -> str:
 def create(name: str, *, gain: Array | None = None, bias: Array | None = None) -> Tracker:
     """A new tracker; raises KeyError for an unknown name."""
     factory = _REGISTRY[name][1]
-    return factory(np.eye(3) if gain is None else np.asarray(gain, dtype=np.float64),
-                   np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64))
+    return factory(
+        np.eye(3) if gain is None else np.asarray(gain, dtype=np.float64),
+        np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64),
+    )

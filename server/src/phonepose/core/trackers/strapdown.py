@@ -66,8 +66,9 @@ class _Imufusion:
         import imufusion
 
         self._ahrs = imufusion.Ahrs()
-        self._ahrs.set_settings(imufusion.AhrsSettings(
-            sample_rate=60.0, convention=imufusion.CONVENTION_NWU))
+        self._ahrs.set_settings(
+            imufusion.AhrsSettings(sample_rate=60.0, convention=imufusion.CONVENTION_NWU)
+        )
         self._last_t: float | None = None
 
     def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> Array:
@@ -153,8 +154,9 @@ class StrapdownTracker(Tracker):
         if self.settings.rest_detector == "xio":
             linear = np.linalg.norm(force_world - GRAVITY * UP, axis=1)
             return self._xio_rest.update(samples.t, linear)
-        return self._detector.update(samples.t, samples.accelerometer, samples.gyroscope,
-                                     force_world)
+        return self._detector.update(
+            samples.t, samples.accelerometer, samples.gyroscope, force_world
+        )
 
     def _offset(self, start: int, stop: int) -> Array:
         """World acceleration offset over samples [start, stop) of a rest."""
@@ -163,8 +165,7 @@ class StrapdownTracker(Tracker):
     def _window_before(self, rest_start: int, rest_stop: int) -> slice:
         """The last ``offset_window`` s of a rest (fixed once the move starts)."""
         since = self._t[rest_stop - 1] - self.settings.offset_window
-        return slice(max(rest_start, int(np.searchsorted(self._t, since, side="left"))),
-                     rest_stop)
+        return slice(max(rest_start, int(np.searchsorted(self._t, since, side="left"))), rest_stop)
 
     def _offset_before_move(self, rest_start: int, rest_stop: int) -> Array:
         """The offset over the last ``offset_window`` s of a rest."""
@@ -186,8 +187,9 @@ class StrapdownTracker(Tracker):
         margin = self.settings.edge_margin
         if start > 0:
             start = min(stop - 1, int(np.searchsorted(self._t, self._t[start] + margin)))
-        stop = max(start + 1, int(np.searchsorted(self._t, self._t[stop - 1] - margin,
-                                                  side="right")))
+        stop = max(
+            start + 1, int(np.searchsorted(self._t, self._t[stop - 1] - margin, side="right"))
+        )
         return start, stop
 
     def update(self, samples: Samples) -> Update:
@@ -243,9 +245,12 @@ class StrapdownTracker(Tracker):
 
     def _correction_from(self, start: int) -> Correction:
         revised = self.settings.two_sided_attitude
-        return Correction(start=start, position=self._position[start:].copy(),
-                          velocity=self._velocity[start:].copy(),
-                          orientation=self._orientation_final[start:].copy() if revised else None)
+        return Correction(
+            start=start,
+            position=self._position[start:].copy(),
+            velocity=self._velocity[start:].copy(),
+            orientation=self._orientation_final[start:].copy() if revised else None,
+        )
 
     def _hold(self, start: int, stop: int, position: Array) -> None:
         self._position[start:stop] = position
@@ -260,7 +265,7 @@ class StrapdownTracker(Tracker):
         """
         s = self.settings
         n = self._t.shape[0]
-        start, stop = self._trim(*candidate)
+        start, _ = self._trim(*candidate)
         closed = candidate[1] < n
         long = self._t[candidate[1] - 1] - self._t[candidate[0]] >= s.long_rest
         if long:
@@ -270,11 +275,14 @@ class StrapdownTracker(Tracker):
             return None
         first = last[1] - 1
         offset = self._offset_before_move(*last)
-        velocity, _ = integrate(self._t[first : start + 1],
-                                self._force_world[first : start + 1] - GRAVITY * UP - offset)
+        velocity, _ = integrate(
+            self._t[first : start + 1], self._force_world[first : start + 1] - GRAVITY * UP - offset
+        )
         acceleration = self._offset(start, window_stop) - offset
-        if (np.linalg.norm(velocity[-1]) < s.velocity_gate
-                and np.linalg.norm(acceleration) < s.acceleration_gate):
+        if (
+            np.linalg.norm(velocity[-1]) < s.velocity_gate
+            and np.linalg.norm(acceleration) < s.acceleration_gate
+        ):
             return True
         return None if not closed else False
 
@@ -354,8 +362,9 @@ class StrapdownTracker(Tracker):
             # The heading carries over from the rest before (held there: at rest the gyro
             # integrates only its bias); the tilt comes from each rest's accelerometer.
             held = self._orientation_final[hold_from]
-            orientation = two_sided(t, self._gyroscope[move], held, start_mean,
-                                    self._gyroscope_bias[first], end_mean)
+            orientation = two_sided(
+                t, self._gyroscope[move], held, start_mean, self._gyroscope_bias[first], end_mean
+            )
             self._orientation_final[hold_from:first] = level(held, start_mean)
             self._orientation_final[move] = orientation
             self._orientation_final[next_start:] = orientation[-1]
@@ -379,8 +388,13 @@ class StrapdownTracker(Tracker):
         end = self._position[next_start].copy()
         self._hold(next_start, self._t.shape[0], end)
         path = float(np.sum(np.linalg.norm(np.diff(self._position[move], axis=0), axis=1)))
-        return Segment(start=first, stop=next_start + 1, displacement=end - base,
-                       displacement_sigma=solution.displacement_covariance, path_length=path)
+        return Segment(
+            start=first,
+            stop=next_start + 1,
+            displacement=end - base,
+            displacement_sigma=solution.displacement_covariance,
+            path_length=path,
+        )
 
     def _tail(self) -> int:
         """Poses after the last accepted rest: held while it lasts, then integrated.
@@ -408,8 +422,9 @@ class StrapdownTracker(Tracker):
         turn = quat.multiply(held, quat.conjugate(self._orientation_world[first]))
         self._orientation_final[stop:n] = quat.multiply(turn, self._orientation_world[stop:n])
         offset = self._offset_before_move(start, stop)
-        velocity, position = integrate(self._t[first:], self._force_world[first:] - GRAVITY * UP
-                                       - offset)
+        velocity, position = integrate(
+            self._t[first:], self._force_world[first:] - GRAVITY * UP - offset
+        )
         self._position[first:] = base + position
         self._velocity[first:] = velocity
         return hold_from
