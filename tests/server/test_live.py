@@ -145,3 +145,26 @@ def test_rest_api_lists_and_serves_trials(client: TestClient) -> None:
     assert client.get("/api/trials/..%2F..%2Fetc").status_code == 404
     assert client.get("/api/trials/20260101-000000-zzzzzz").status_code == 404
     assert client.get("/api/trackers").json()["default"] == "smoother"
+
+
+def test_export_import_export_is_byte_identical(client: TestClient) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "phone-4")
+        for seq in range(3):
+            phone.send_json(_batch(seq, 3 * seq))
+            _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        _receive_until(phone, "trial_stopped")
+    first = client.get(f"/api/trials/{trial_id}/trial.csv")
+    assert first.status_code == 200 and first.text.startswith("t,ax,ay,az,wx,wy,wz")
+    assert first.text.count("\n") == 1 + 9
+    imported = client.post("/api/trials/import?name=again", content=first.content)
+    assert imported.status_code == 201, imported.text
+    again = client.get(f"/api/trials/{imported.json()['trial_id']}/trial.csv")
+    assert again.content == first.content
+
+
+def test_import_refuses_a_bad_csv_with_the_reason(client: TestClient) -> None:
+    response = client.post("/api/trials/import", content=b"t,ax\n0,1\n")
+    assert response.status_code == 422
+    assert "missing" in response.json()["detail"]

@@ -8,11 +8,12 @@ from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from phonepose import __version__
-from phonepose.archive import Archive, TrialNotFound
+from phonepose.archive import Archive, ArchiveError, TrialNotFound
+from phonepose.canonical_csv import CsvFormatError, read_csv
 from phonepose.core import trackers
 from phonepose.live import Hub
 from phonepose.settings import Settings
@@ -20,6 +21,9 @@ from phonepose.settings import Settings
 NOT_BUILT = """<!doctype html><html><head><meta charset="utf-8"><title>phonepose</title></head>
 <body><h1>phonepose</h1><p>The web app is not built. Run <code>make run</code> (it builds it) or
 <code>cd web && npm ci && npm run build</code>.</p></body></html>"""
+
+
+MAX_IMPORT_BYTES = 64 * 1024 * 1024  # bytes, the largest CSV accepted for import
 
 
 def _hub(request: Request) -> Hub:
@@ -85,6 +89,41 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
         except TrialNotFound as error:
             raise HTTPException(status_code=404, detail=str(error)) from None
         return FileResponse(path, media_type="application/x-ndjson", filename=f"{trial_id}.jsonl")
+
+    @app.get("/api/trials/{trial_id}/trial.csv")
+    def trial_csv(trial_id: str, archive: ArchiveDependency) -> Response:
+        """The trial as a canonical CSV (t from its first sample; OS orientation as os_q*)."""
+        try:
+            text = archive.export_csv(trial_id)
+        except TrialNotFound as error:
+            raise HTTPException(status_code=404, detail=str(error)) from None
+        except ArchiveError as error:
+            raise HTTPException(status_code=409, detail=str(error)) from None
+        return Response(
+            text,
+            media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="{trial_id}.csv"'},
+        )
+
+    @app.post("/api/trials/import", status_code=201)
+    async def import_trial(
+        request: Request, archive: ArchiveDependency, name: str = ""
+    ) -> dict[str, Any]:
+        """Import a canonical CSV (the request body) as a new trial."""
+        body = await request.body()
+        if len(body) > MAX_IMPORT_BYTES:
+            raise HTTPException(status_code=413, detail="the CSV is larger than 64 MiB")
+        try:
+            recording = read_csv(body)
+        except CsvFormatError as error:
+            raise HTTPException(status_code=422, detail=str(error)) from None
+        try:
+            trial_id = archive.import_recording(
+                recording, name=name[:200], tracker=None, phone_id=None, user_agent="import"
+            )
+        except ArchiveError as error:
+            raise HTTPException(status_code=507, detail=str(error)) from None
+        return archive.meta(trial_id)
 
     if ca_certificate is not None:
         certificate = ca_certificate

@@ -22,10 +22,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from phonepose.canonical_csv import write_csv
+from phonepose.core.quaternion import Array
+from phonepose.core.samples import Recording, Samples, Truth
+
 FORMAT_VERSION = 1
 TRIAL_ID_PATTERN = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9a-f]{6}$")
 META = "meta.json"
 SAMPLES = "samples.jsonl"
+TRUTH = "truth.json"  # ground truth of an imported recording, for evaluation only
+IMPORT_BATCH = 60  # samples per stored batch when a CSV is imported
 
 
 class ArchiveError(Exception):
@@ -189,3 +197,84 @@ class Archive:
     def raw_path(self, trial_id: str) -> Path:
         self.meta(trial_id)
         return self.folder(trial_id) / SAMPLES
+
+    # -- the canonical CSV ---------------------------------------------------------------
+
+    def recording(self, trial_id: str) -> Recording:
+        """A stored trial as the tracker core sees it (NaN where the phone sent null)."""
+        rows = self.samples(trial_id)
+        nan3, nan4 = [np.nan] * 3, [np.nan] * 4
+
+        def column(key: str, empty: list[float]) -> Array:
+            return np.array([row.get(key) or empty for row in rows], dtype=np.float64)
+
+        t = np.array([row["t"] for row in rows], dtype=np.float64)
+        samples = Samples.create(
+            t=t,
+            accelerometer=column("a", nan3).reshape(-1, 3),
+            gyroscope=column("w", nan3).reshape(-1, 3),
+            os_orientation=column("q", nan4).reshape(-1, 4),
+            linear_acceleration=column("la", nan3).reshape(-1, 3),
+        )
+        truth = Truth()
+        path = self.folder(trial_id) / TRUTH
+        if path.is_file():
+            with open(path, encoding="utf-8") as handle:
+                stored = json.load(handle)
+            position = stored.get("position_m")
+            orientation = stored.get("orientation")
+            truth = Truth(
+                position=None if position is None else np.array(position, dtype=np.float64),
+                orientation=None if orientation is None else np.array(orientation, np.float64),
+            )
+        return Recording(samples=samples, truth=truth, metadata=self.meta(trial_id))
+
+    def export_csv(self, trial_id: str) -> str:
+        """The trial in the canonical CSV (its time origin moved to the first sample)."""
+        recording = self.recording(trial_id)
+        samples = recording.samples
+        if len(samples) == 0:
+            raise ArchiveError(f"trial {trial_id} has no samples to export")
+        shifted = Samples(
+            samples.t - samples.t[0],
+            samples.accelerometer,
+            samples.gyroscope,
+            samples.os_orientation,
+            samples.linear_acceleration,
+        )
+        return write_csv(Recording(samples=shifted, truth=recording.truth))
+
+    def import_recording(self, recording: Recording, **meta: Any) -> str:
+        """Store a recording (a canonical CSV read by the caller) as a new trial; its id."""
+        samples = recording.samples
+        writer = self.create(kind="import", **meta)
+        rows: list[dict[str, Any]] = []
+        for k in range(len(samples)):
+            row: dict[str, Any] = {
+                "t": float(samples.t[k]),
+                "a": [float(v) for v in samples.accelerometer[k]],
+            }
+            for key, block in (
+                ("la", samples.linear_acceleration),
+                ("w", samples.gyroscope),
+                ("q", samples.os_orientation),
+            ):
+                if np.all(np.isfinite(block[k])):
+                    row[key] = [float(v) for v in block[k]]
+            rows.append(row)
+        for seq, start in enumerate(range(0, len(rows), IMPORT_BATCH)):
+            writer.append(
+                seq, rows[start : start + IMPORT_BATCH], received_ms=writer.meta["started_ms"]
+            )
+        truth: dict[str, Any] = {}
+        if recording.truth.position is not None:
+            truth["position_m"] = recording.truth.position.tolist()
+        if recording.truth.orientation is not None:
+            truth["orientation"] = recording.truth.orientation.tolist()
+        first = float(samples.t[0]) if len(samples) else 0.0
+        last = float(samples.t[-1]) if len(samples) else 0.0
+        writer.close(status="complete", duration_s=last - first, has_truth=bool(truth))
+        if truth:
+            with open(writer.folder / TRUTH, "w", encoding="utf-8") as handle:
+                json.dump(truth, handle)
+        return writer.trial_id
