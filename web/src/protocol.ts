@@ -103,6 +103,19 @@ export interface WelcomeMessage {
   tracker: string;
   /** ms, server wall clock (epoch). */
   server_time_ms: number;
+  /**
+   * A trial this device id still has open on the server (kept across reconnects), or null.
+   * Absent from servers older than this key: the phone then finds out by resending.
+   */
+  trial?: OpenTrial | null;
+}
+
+/** welcome.trial: resume by sending batches from next_seq on, without a new trial_start. */
+export interface OpenTrial {
+  trial_id: string;
+  /** The first batch seq the server has not stored. */
+  next_seq: number;
+  kind: string;
 }
 
 export interface TrialStartedMessage {
@@ -176,6 +189,8 @@ export interface ErrorMessage {
   message: string;
   /** Present when the error is about a batch. */
   seq?: number;
+  /** out_of_order only: the batch the server waits for; send again from it. */
+  expected_seq?: number;
 }
 
 export interface PhoneInfo {
@@ -295,10 +310,17 @@ function phoneInfo(value: unknown): PhoneInfo {
   };
 }
 
+function openTrial(value: unknown): OpenTrial {
+  if (!isObject(value)) fail("trial must be an object or null");
+  const nextSeq = integer(value, "next_seq");
+  if (nextSeq < 0) fail("trial.next_seq must not be negative");
+  return { trial_id: string(value, "trial_id"), next_seq: nextSeq, kind: string(value, "kind") };
+}
+
 function check(data: JsonObject): ServerMessage {
   switch (data["type"]) {
-    case "welcome":
-      return {
+    case "welcome": {
+      const message: WelcomeMessage = {
         type: "welcome",
         protocol: integer(data, "protocol"),
         phone_id: string(data, "phone_id"),
@@ -306,6 +328,10 @@ function check(data: JsonObject): ServerMessage {
         tracker: string(data, "tracker"),
         server_time_ms: finite(data, "server_time_ms"),
       };
+      if (data["trial"] === null) message.trial = null;
+      else if (data["trial"] !== undefined) message.trial = openTrial(data["trial"]);
+      return message;
+    }
     case "trial_started":
       return {
         type: "trial_started",
@@ -350,6 +376,9 @@ function check(data: JsonObject): ServerMessage {
         message: string(data, "message"),
       };
       if (data["seq"] !== undefined && data["seq"] !== null) message.seq = integer(data, "seq");
+      if (data["expected_seq"] !== undefined && data["expected_seq"] !== null) {
+        message.expected_seq = integer(data, "expected_seq");
+      }
       return message;
     }
     case "phones": {

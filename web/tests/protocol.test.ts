@@ -11,6 +11,12 @@ const pose = {
 describe("parseServerMessage", () => {
   it.each([
     { type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 1 },
+    { type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 1, trial: null },
+    {
+      type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 1,
+      trial: { trial_id: "T1", next_seq: 4, kind: "trial" },
+    },
+    { type: "error", code: "out_of_order", message: "expected batch 2, got 5", seq: 5, expected_seq: 2 },
     { type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" },
     { type: "ack", seq: 0, samples: 12 },
     { type: "trial_stopped", trial_id: "T1", samples: 12, duration_s: 0.2 },
@@ -39,6 +45,10 @@ describe("parseServerMessage", () => {
     ["missing key", JSON.stringify({ type: "ack", seq: 1 })],
     ["short vector", JSON.stringify({ ...pose, p: [0, 0] })],
     ["string number", JSON.stringify({ ...pose, seq: "3" })],
+    ["bad welcome.trial", JSON.stringify({
+      type: "welcome", protocol: 1, phone_id: "p1", trackers: [], tracker: "seed", server_time_ms: 1,
+      trial: { trial_id: "T1", next_seq: -1, kind: "trial" },
+    })],
   ])("refuses %s with a plain error", (_, text) => {
     const result = parseServerMessage(text);
     expect(result.ok).toBe(false);

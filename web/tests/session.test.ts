@@ -32,9 +32,13 @@ class FakeServer {
     this.last.handlers.onMessage(JSON.stringify(message));
   }
 
-  welcome(): void {
+  /** trial: what welcome.trial says; undefined leaves the key out (a server that does not say). */
+  welcome(trial?: { trial_id: string; next_seq: number; kind: string } | null): void {
     this.last.handlers.onOpen();
-    this.reply({ type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 0 });
+    this.reply({
+      type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 0,
+      ...(trial === undefined ? {} : { trial }),
+    });
   }
 
   drop(code = 1006): void {
@@ -135,6 +139,97 @@ describe("PhoneSession", () => {
     expect(session.trialId).toBe("T2");
     session.addSamples(samples(1));
     expect(server.types().at(-1)).toBe("batch 1");
+  });
+
+  it("resumes the trial welcome names: forgets what is stored, resends the rest, no trial_start", () => {
+    session.start();
+    server.welcome(null);
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2)); // 0: acked
+    session.addSamples(samples(3)); // 1: stored, ack lost
+    session.addSamples(samples(4)); // 2: lost
+    server.reply({ type: "ack", seq: 0, samples: 2 });
+    server.drop();
+    session.addSamples(samples(1)); // 3, made while offline
+    vi.advanceTimersByTime(1000);
+    server.welcome({ trial_id: "T1", next_seq: 2, kind: "trial" });
+    expect(server.types()).toEqual(["hello", "batch 2", "batch 3"]);
+    expect(session.pending.map((batch) => batch.seq)).toEqual([2, 3]);
+    expect(session.samplesAcked).toBe(5); // batch 1 counts: it is on disk
+    expect(session.trialId).toBe("T1");
+    server.reply({ type: "ack", seq: 3, samples: 10 });
+    expect(session.samplesAcked).toBe(session.samplesSent);
+    session.addSamples(samples(1));
+    expect(server.types().at(-1)).toBe("batch 4");
+  });
+
+  it.each([
+    ["no open trial", null],
+    ["another trial", { trial_id: "T0", next_seq: 7, kind: "trial" }],
+  ])("starts a new trial at once when welcome names %s", (_, trial) => {
+    session.start();
+    server.welcome(null);
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2)); // 0
+    session.addSamples(samples(2)); // 1
+    server.reply({ type: "ack", seq: 0, samples: 2 });
+    server.drop();
+    vi.advanceTimersByTime(1000);
+    server.welcome(trial);
+    expect(server.types()).toEqual(["hello", "trial_start"]); // no batch for a trial that is gone
+    server.reply({ type: "trial_started", trial_id: "T2", tracker: "seed", kind: "trial" });
+    expect(server.types()).toEqual(["hello", "trial_start", "batch 0"]);
+    expect(session.pending.map((batch) => batch.seq)).toEqual([0]);
+  });
+
+  it("finishes stopping a resumed trial: the rest of the batches, then trial_stop", () => {
+    session.start();
+    server.welcome(null);
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2)); // 0
+    session.addSamples(samples(2)); // 1
+    session.stop();
+    server.drop();
+    vi.advanceTimersByTime(1000);
+    server.welcome({ trial_id: "T1", next_seq: 1, kind: "trial" });
+    expect(server.types()).toEqual(["hello", "batch 1", "trial_stop"]);
+    server.reply({ type: "ack", seq: 1, samples: 4 });
+    server.reply({ type: "trial_stopped", trial_id: "T1", samples: 4, duration_s: 0.05 });
+    expect(session.phase).toBe("none");
+    expect(session.samplesAcked).toBe(4);
+  });
+
+  it("sends again from expected_seq after out_of_order, once for a burst of such errors", () => {
+    session.start();
+    server.welcome(null);
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    for (let index = 0; index < 4; index += 1) session.addSamples(samples(1)); // 0..3
+    server.reply({ type: "ack", seq: 0, samples: 1 });
+    // Suppose the server lost batch 1: it refuses 2 and 3, each time waiting for 1.
+    server.reply({ type: "error", code: "out_of_order", message: "expected batch 1, got 2", seq: 2, expected_seq: 1 });
+    expect(server.types().slice(6)).toEqual(["batch 1", "batch 2", "batch 3"]); // at once, no pause
+    server.reply({ type: "error", code: "out_of_order", message: "expected batch 1, got 3", seq: 3, expected_seq: 1 });
+    vi.advanceTimersByTime(5000);
+    const batches = server.types().filter((type) => type.startsWith("batch"));
+    expect(batches).toHaveLength(7); // the second error was answered by the same resend
+    server.reply({ type: "ack", seq: 3, samples: 4 });
+    expect(session.pending).toEqual([]);
+    expect(session.samplesAcked).toBe(4);
+  });
+
+  it("opens a new trial when out_of_order waits for a batch the phone no longer has", () => {
+    session = new PhoneSession({
+      url: "ws://x/ws/phone", deviceId: "dev-1", userAgent: "test", transport: server.factory,
+      settings: { maxPendingBatches: 2 },
+    });
+    session.start();
+    server.welcome(null);
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    for (let index = 0; index < 3; index += 1) session.addSamples(samples(1)); // 0..2, 0 dropped
+    server.reply({ type: "error", code: "out_of_order", message: "expected batch 0, got 1", seq: 1, expected_seq: 0 });
+    expect(server.types().at(-1)).toBe("trial_start");
+    server.reply({ type: "trial_started", trial_id: "T2", tracker: "seed", kind: "trial" });
+    expect(server.types().slice(-2)).toEqual(["batch 0", "batch 1"]);
   });
 
   it("sends the pending batches again after a storage error", () => {

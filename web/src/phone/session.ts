@@ -2,12 +2,14 @@
  * The phone's side of /ws/phone: hello, trial_start, numbered batches, acks, reconnects.
  *
  * Every batch stays in {@link PhoneSession.pending} until the server acknowledges it (it is on
- * disk then). After a reconnect the phone says hello again with the same device id and sends the
- * unacknowledged batches again, in order; the server acknowledges a batch whose seq it already has
- * without storing it twice. When the server answers a resent batch with `not_ready` (the trial did
- * not survive the disconnect), the phone opens a new trial and sends the pending batches again,
- * numbered from 0. `storage` and `out_of_order` errors make it send the pending batches again
- * after a short pause.
+ * disk then). After a reconnect the phone says hello again with the same device id; `welcome.trial`
+ * names the trial the server still holds open for it. When that is the phone's trial, the phone
+ * forgets the pending batches below `next_seq` (stored, only their acks were lost) and sends the
+ * rest again, in order, without a new trial_start. Otherwise (the server restarted, or closed the
+ * trial) it opens a new trial and sends the pending batches again, numbered from 0. A server that
+ * does not say (`trial` absent) gets the pending batches resent; its `not_ready` answer means the
+ * trial is gone, and leads to the same new trial. `out_of_order` makes the phone send again from
+ * the error's `expected_seq`; `storage` makes it send the pending batches again after a pause.
  *
  * The network is a swappable {@link TransportFactory}, so tests drive the session without sockets.
  */
@@ -17,11 +19,13 @@ import {
   MAX_SAMPLES_PER_BATCH,
   parseServerMessage,
   type ErrorMessage,
+  type OpenTrial,
   type PhoneMessage,
   type PoseMessage,
   type Sample,
   type ServerMessage,
   type TrialStoppedMessage,
+  type WelcomeMessage,
 } from "../protocol";
 import { buildBatch, buildHello, buildPing, buildTrialStart, buildTrialStop } from "./messages";
 
@@ -144,6 +148,9 @@ export class PhoneSession {
   private nextSeq = 0; // seq of the next batch made
   private nextToSend = 0; // seq of the first pending batch not yet sent on this connection
   private trialStartInFlight = false; // trial_start sent on this connection, no answer yet
+  // The last resend after out_of_order: errors about batches sent before it, waiting for the same
+  // seq, were already answered by it (the server sends one per batch that skipped ahead).
+  private outOfOrderResend: { expectedSeq: number; sentBelow: number } | null = null;
   private reconnectAttempts = 0;
   private reconnectTimer: Timer | null = null;
   private resendTimer: Timer | null = null;
@@ -242,6 +249,7 @@ export class PhoneSession {
     this.transport = null;
     this.welcomed = false;
     this.trialStartInFlight = false;
+    this.outOfOrderResend = null;
     this.clearTimers();
     if (code === CLOSE_PROTOCOL_VERSION || this.protocolRefused) {
       this.protocolRefused = true;
@@ -336,11 +344,12 @@ export class PhoneSession {
   private handle(message: ServerMessage): void {
     switch (message.type) {
       case "welcome":
-        this.onWelcome(message.trackers);
+        this.onWelcome(message);
         break;
       case "trial_started":
         this.trialId = message.trial_id;
         this.trialStartInFlight = false;
+        this.outOfOrderResend = null;
         if (this.phase === "starting") this.phase = "open";
         // A new trial numbers its batches from 0. Nothing was sent before trial_started, except
         // when an old trial was lost over a reconnect: then what is left is renumbered from 0.
@@ -378,18 +387,62 @@ export class PhoneSession {
     }
   }
 
-  private onWelcome(trackers: string[]): void {
+  private onWelcome(welcome: WelcomeMessage): void {
     this.welcomed = true;
     this.reconnectAttempts = 0;
-    this.trackers = trackers;
+    this.trackers = welcome.trackers;
     if (this.phase === "starting") {
       // First connection, or the trial_start was lost with the old connection.
       this.sendTrialStart();
-    } else if (this.phase === "open" || this.phase === "stopping") {
-      // Reconnected inside a trial: try to resume it by sending the pending batches again.
+      return;
+    }
+    if (this.phase !== "open" && this.phase !== "stopping") return;
+    // Reconnected inside a trial.
+    const open = welcome.trial;
+    if (open === undefined || (open !== null && open.trial_id === this.trialId)) {
+      if (open) this.forgetStored(open);
       this.resendAll();
       if (this.phase === "stopping") this.send(buildTrialStop());
+    } else {
+      // The server no longer holds our trial (it restarted, or another trial replaced it):
+      // a new trial takes the pending batches, renumbered from 0 when trial_started comes.
+      if (this.phase === "open") this.phase = "starting";
+      this.sendTrialStart();
     }
+  }
+
+  /** The server stored the batches below next_seq; only their acks were lost. */
+  private forgetStored(open: OpenTrial): void {
+    while (this.pending.length > 0 && (this.pending[0]?.seq ?? Infinity) < open.next_seq) {
+      this.samplesAcked += this.pending.shift()?.samples.length ?? 0;
+    }
+    // Never number a new batch below what the server expects (it would be taken as a resend).
+    this.nextSeq = Math.max(this.nextSeq, open.next_seq);
+  }
+
+  /** Sends again from the batch the server waits for, once per gap. */
+  private onOutOfOrder(error: ErrorMessage): void {
+    if (this.trialStartInFlight) return; // about the old trial; the new one starts from 0
+    const expected = error.expected_seq;
+    if (expected === undefined) {
+      this.scheduleResend(); // a server that does not say which: all pending, after a pause
+      return;
+    }
+    const last = this.outOfOrderResend;
+    if (last !== null && last.expectedSeq === expected && (error.seq ?? -1) < last.sentBelow) {
+      return; // about a batch sent before that resend, which already answers it
+    }
+    const first = this.pending[0]?.seq ?? this.nextSeq;
+    if (expected < first) {
+      // The batch it waits for is gone (dropped beyond maxPendingBatches): that trial cannot be
+      // completed, so what is left goes into a new one.
+      if (this.phase === "open") this.phase = "starting";
+      if (!this.trialStartInFlight) this.sendTrialStart();
+      return;
+    }
+    this.outOfOrderResend = { expectedSeq: expected, sentBelow: this.nextToSend };
+    this.nextToSend = Math.min(this.nextToSend, expected);
+    this.flush();
   }
 
   private onError(error: ErrorMessage): void {
@@ -404,8 +457,10 @@ export class PhoneSession {
         }
         break;
       case "storage":
-      case "out_of_order":
         this.scheduleResend();
+        break;
+      case "out_of_order":
+        this.onOutOfOrder(error);
         break;
       case "protocol_version":
         this.protocolRefused = true; // the server closes with 4002 next; no reconnects then
