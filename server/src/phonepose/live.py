@@ -30,6 +30,7 @@ from phonepose.protocol import Batch, Hello, Ping, ProtocolError, TrialStart, Tr
 
 log = logging.getLogger("phonepose.live")
 
+ANNOUNCE_INTERVAL_MS = 1000.0  # ms between refreshes of the viewers' phone list while streaming
 RATE_WINDOW = 2.0  # s of sample times over which the sample rate is measured
 PATH_POINTS_LIMIT = 4000  # path points kept in a slow viewer's mailbox before old ones go
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
@@ -88,6 +89,7 @@ class Phone:
     trial: Trial | None = None
     sample_times: deque[float] = field(default_factory=lambda: deque(maxlen=1000))
     disconnected_at: float | None = None
+    announced_ms: float = 0.0  # server clock of the last phones message about this phone
 
     @property
     def rate_hz(self) -> float:
@@ -372,6 +374,10 @@ class Hub:
         while phone.sample_times and phone.sample_times[0] < trial.last_t - RATE_WINDOW:
             phone.sample_times.popleft()
         await socket.send_json({"type": "ack", "seq": batch.seq, "samples": trial.samples})
+        if received - phone.announced_ms >= ANNOUNCE_INTERVAL_MS:
+            # Viewers' phone lists carry the sample count and rate: refresh them now and then.
+            phone.announced_ms = received
+            self._announce()
         pose = self._track(phone, trial, batch, received)
         if pose is not None:
             await socket.send_json(pose)

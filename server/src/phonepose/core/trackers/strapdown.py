@@ -241,7 +241,14 @@ class StrapdownTracker(Tracker):
     def _accepted_intervals(self) -> list[tuple[int, int]]:
         """Accepted rests with their current extent, trimmed."""
         by_start = dict(self._candidates())
-        return [self._trim(start, by_start.get(start, start + 1)) for start in self._accepted]
+        n = self._t.shape[0]
+        out = []
+        for start in self._accepted:
+            stop = by_start.get(start, start + 1)
+            trimmed = self._trim(start, stop)
+            # A rest still going on is not trimmed at its end: the phone is still now.
+            out.append((trimmed[0], n) if stop == n else trimmed)
+        return out
 
     def _correction_from(self, start: int) -> Correction:
         revised = self.settings.two_sided_attitude
