@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from playwright.sync_api import BrowserContext, Page
+from playwright.sync_api import BrowserContext, Page, expect
 
 from .support import (
     GRAVITY,
@@ -179,7 +179,8 @@ def test_scripted_motion_reaches_viewer_and_archive(
         EVENTS_TIMEOUT,
         "the viewer to list and pick the phone",
     )
-    assert viewer.locator(f'[data-phone-id="{device_id}"]').is_visible()
+    # The list is redrawn when the server refreshes it (every second): wait, do not sample.
+    expect(viewer.locator(f'[data-phone-id="{device_id}"]')).to_be_visible(timeout=5000)
 
     measured: dict[str, float] = {}
 
