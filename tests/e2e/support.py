@@ -235,7 +235,7 @@ class MotionState:
 
 
 class VirtualSensors:
-    """Drives a page's motion sensors through CDP (see /work/shared/BROWSER.md)."""
+    """Drives a page's motion sensors through CDP virtual sensors (Emulation.setSensorOverride*)."""
 
     def __init__(self, context: BrowserContext, page: Page) -> None:
         self.cdp: CDPSession = context.new_cdp_session(page)
