@@ -24,9 +24,8 @@ def _seed(gain: Array, bias: Array) -> Tracker:
 
 def _strapdown(name: str, **options: object) -> Factory:
     def factory(gain: Array, bias: Array) -> Tracker:
-        tracker = StrapdownTracker(StrapdownSettings(gain=gain, bias=bias, **options))  # type: ignore[arg-type]
-        tracker.name = name  # type: ignore[misc]
-        return tracker
+        settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
+        return StrapdownTracker(settings, name=name)
 
     return factory
 

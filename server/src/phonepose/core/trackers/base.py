@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 
@@ -97,8 +96,8 @@ class Update:
 class Tracker(ABC):
     """Base of every tracker; subclasses keep their state between calls to :meth:`update`."""
 
-    name: ClassVar[str]
-    description: ClassVar[str]
+    name: str  # how `phonepose trackers` lists it; set per class or per instance
+    description: str
 
     @property
     def orientation_source(self) -> str:

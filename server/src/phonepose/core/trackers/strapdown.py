@@ -107,7 +107,10 @@ class StrapdownTracker(Tracker):
     name = "strapdown"
     description = "strapdown integration corrected at every rest"
 
-    def __init__(self, settings: StrapdownSettings | None = None) -> None:
+    def __init__(
+        self, settings: StrapdownSettings | None = None, *, name: str = "strapdown"
+    ) -> None:
+        self.name = name
         self.settings = settings or StrapdownSettings()
         s = self.settings
         self._vqf = FusedOrientation(s.vqf) if s.orientation == "vqf" else None
