@@ -68,6 +68,11 @@ def description(name: str) -> str:
     return _REGISTRY[name][0]
 
 
+def version(name: str) -> str:
+    """The tracker's version: stored results of an older version are computed again."""
+    return create(name).version
+
+
 def create(name: str, *, gain: Array | None = None, bias: Array | None = None) -> Tracker:
     """A new tracker; raises KeyError for an unknown name."""
     factory = _REGISTRY[name][1]

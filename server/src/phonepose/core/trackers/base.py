@@ -98,6 +98,7 @@ class Tracker(ABC):
 
     name: str  # how `phonepose trackers` lists it; set per class or per instance
     description: str
+    version: str = "1"  # raise it when the tracker's output changes for the same samples
 
     @property
     def orientation_source(self) -> str:
