@@ -11,7 +11,7 @@ from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from phonepose import __version__
+from phonepose import __version__, viewer_routes
 from phonepose.archive import Archive, ArchiveError, TrialNotFound
 from phonepose.canonical_csv import CsvFormatError, read_csv
 from phonepose.core import trackers
@@ -53,6 +53,7 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
     app.state.settings = settings
     app.state.archive = archive
     app.state.hub = hub
+    app.include_router(viewer_routes.router)  # the report and the pairing QR code
 
     @app.get("/api/health")
     def health() -> dict[str, Any]:
