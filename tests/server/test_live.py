@@ -5,12 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketTestSession
 
 from phonepose.app import create_app
 from phonepose.archive import Archive
+from phonepose.core.samples import Recording
+from phonepose.core.simulate import simulate
+from phonepose.live import Hub, LiveLimits
+from phonepose.replay import replay
 from phonepose.settings import Settings
 
 GRAVITY = 9.80665
@@ -19,7 +24,10 @@ GRAVITY = 9.80665
 @pytest.fixture
 def client(tmp_path: Path) -> TestClient:
     settings = Settings(
-        recordings=tmp_path / "recordings", web_dist=tmp_path / "no-web", https=False
+        recordings=tmp_path / "recordings",
+        state_dir=tmp_path / "state",
+        web_dist=tmp_path / "no-web",
+        https=False,
     )
     return TestClient(create_app(settings))
 
@@ -57,6 +65,8 @@ def _open_trial(ws: WebSocketTestSession, device_id: str = "phone-1") -> str:
 
 def test_phone_to_viewer_round_trip(client: TestClient, tmp_path: Path) -> None:
     with client.websocket_connect("/ws/viewer") as viewer:
+        welcome = viewer.receive_json()
+        assert welcome["type"] == "viewer_welcome" and welcome["access"] == "all"
         assert viewer.receive_json() == {"type": "phones", "phones": []}
         viewer.send_json({"type": "watch", "phone_ids": []})
         with client.websocket_connect("/ws/phone") as phone:
@@ -168,3 +178,226 @@ def test_import_refuses_a_bad_csv_with_the_reason(client: TestClient) -> None:
     response = client.post("/api/trials/import", content=b"t,ax\n0,1\n")
     assert response.status_code == 422
     assert "missing" in response.json()["detail"]
+
+
+# -- the live retro-correction, the tape measure and trial results ---------------------------
+
+
+def _wire_batches(recording: Recording, size: int = 6) -> list[dict[str, Any]]:
+    """A simulated recording as the phone page sends it (null where a sensor gave nothing)."""
+    samples = recording.samples
+    rows = []
+    for k in range(len(samples)):
+        row: dict[str, Any] = {"t": float(samples.t[k]), "a": samples.accelerometer[k].tolist()}
+        if np.all(np.isfinite(samples.gyroscope[k])):
+            row["w"] = samples.gyroscope[k].tolist()
+        if np.all(np.isfinite(samples.os_orientation[k])):
+            row["q"] = samples.os_orientation[k].tolist()
+        rows.append(row)
+    return [
+        {"type": "batch", "seq": seq, "samples": rows[start : start + size]}
+        for seq, start in enumerate(range(0, len(rows), size))
+    ]
+
+
+def _splice(path: dict[float, list[float]], message: dict[str, Any]) -> None:
+    """What a viewer does: a correction replaces every point from its from_t on."""
+    for t in [t for t in path if t >= message["from_t"]]:
+        del path[t]
+    for t, *p in message["path"]:
+        path[t] = p
+
+
+def test_live_corrected_path_equals_replay(client: TestClient) -> None:
+    recording = simulate("line_30cm", seed=7)
+    messages: list[dict[str, Any]] = []
+    with client.websocket_connect("/ws/viewer") as viewer:
+        _receive_until(viewer, "phones")
+        with client.websocket_connect("/ws/phone") as phone:
+            _open_trial(phone, "phone-live")
+            for batch in _wire_batches(recording):
+                phone.send_json(batch)
+                _receive_until(phone, "ack")
+            phone.send_json({"type": "trial_stop"})
+            stopped = _receive_until(phone, "trial_stopped")
+        viewer.send_json({"type": "ping", "id": 99})
+        while True:
+            message = viewer.receive_json()
+            if message["type"] == "pong":
+                break
+            messages.append(message)
+    path: dict[float, list[float]] = {}
+    for message in messages:
+        if message["type"] == "pose":
+            for t, *p in message["path"]:
+                path[t] = p
+        elif message["type"] == "correction":
+            _splice(path, message)
+    kinds = {m["type"] for m in messages}
+    assert {"pose", "correction", "measurement"} <= kinds, kinds
+    expected = replay(recording, "smoother")
+    live = np.array([path[t] for t in sorted(path)])
+    assert live.shape == expected.trajectory.position.shape
+    # 0.1 mm: the wire rounds to 0.01 mm, and the tracker's sums differ in the last bits by batch.
+    np.testing.assert_allclose(live, expected.trajectory.position, atol=1e-4)
+    # The tape measure: one measurement per move, the same as replay's segments.
+    measured = [m for m in messages if m["type"] == "measurement"]
+    assert [round(m["distance_m"], 4) for m in measured] == [
+        round(s["distance_m"], 4) for s in expected.segments
+    ]
+    assert all(m["distance_sigma_m"] is not None and m["distance_sigma_m"] > 0 for m in measured)
+    assert abs(measured[0]["distance_m"] - 0.30) < 0.05
+    result = stopped["result"]
+    assert result["measurements"] == [
+        {k: v for k, v in m.items() if k != "phone_id"} for m in measured
+    ]
+    assert result["distance_m"] == pytest.approx(expected.summary()["path_length_m"], abs=1e-3)
+
+
+def test_pose_carries_series_for_plots(client: TestClient) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        _open_trial(phone, "phone-series")
+        phone.send_json(_batch(0, 0, count=4))
+        pose = _receive_until(phone, "pose")
+    series = pose["series"]
+    assert len(series["t"]) == len(series["a"]) == len(series["a_world"]) == 4
+    assert series["a"][0] == pytest.approx([0.0, 0.0, GRAVITY], abs=1e-3)
+    assert series["a_world"][0] == pytest.approx([0.0, 0.0, 0.0], abs=1e-3)  # gravity removed
+    assert len(series["w"]) == len(series["v"]) == len(series["rest"]) == 4
+
+
+def test_truth_gives_an_error_and_is_kept(client: TestClient, tmp_path: Path) -> None:
+    recording = simulate("line_1m", seed=3)
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-truth"})
+        _receive_until(phone, "welcome")
+        phone.send_json({"type": "trial_start", "truth": {"kind": "distance", "distance_m": 1.0}})
+        trial_id = _receive_until(phone, "trial_started")["trial_id"]
+        for batch in _wire_batches(recording, size=30):
+            phone.send_json(batch)
+            _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        result = _receive_until(phone, "trial_stopped")["result"]
+    moved = float(np.linalg.norm(result["displacement_m"]))
+    assert result["truth"] == {"kind": "distance", "distance_m": 1.0}
+    assert result["error_m"] == pytest.approx(abs(moved - 1.0), abs=1e-4)
+    assert result["error_m"] < 0.15
+    meta = Archive(tmp_path / "recordings").meta(trial_id)
+    assert meta["truth"] == {"kind": "distance", "distance_m": 1.0}
+    assert meta["result"]["error_m"] == result["error_m"]
+
+
+def test_visibility_marks_the_trial(client: TestClient, tmp_path: Path) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "phone-hidden")
+        phone.send_json({"type": "visibility", "hidden": True, "t": 10.5})
+        phone.send_json({"type": "visibility", "hidden": False, "t": 12.0})
+        phone.send_json({"type": "ping", "id": 1})
+        _receive_until(phone, "pong")
+    meta = Archive(tmp_path / "recordings").meta(trial_id)
+    assert meta["was_hidden"] is True and meta["hidden_intervals"] == [[10.5, 12.0]]
+
+
+# -- limits and pairing ------------------------------------------------------------------------
+
+
+def _client(tmp_path: Path, **settings: Any) -> TestClient:
+    base = Settings(
+        recordings=tmp_path / "recordings",
+        state_dir=tmp_path / "state",
+        web_dist=tmp_path / "no-web",
+        https=False,
+    )
+    app = create_app(base)
+    hub: Hub = app.state.hub
+    for name, value in settings.items():
+        setattr(hub, name, value)
+    return TestClient(app)
+
+
+def test_pairing_decides_who_sees_a_phone(tmp_path: Path) -> None:
+    client = _client(tmp_path, access_key="k" * 32)
+    with (
+        client.websocket_connect("/ws/viewer") as paired,
+        client.websocket_connect("/ws/viewer") as stranger,
+        client.websocket_connect("/ws/viewer?key=" + "k" * 32) as owner,
+    ):
+        code = paired.receive_json()["pair_code"]
+        assert stranger.receive_json()["access"] == "paired"
+        assert owner.receive_json()["access"] == "all"
+        for viewer in (paired, stranger, owner):
+            _receive_until(viewer, "phones")
+        with client.websocket_connect("/ws/phone") as phone:
+            phone.send_json({"type": "hello", "protocol": 1, "device_id": "p-1", "pair": code})
+            assert _receive_until(phone, "welcome")["paired"] is True
+            phone.send_json({"type": "trial_start"})
+            _receive_until(phone, "trial_started")
+            phone.send_json(_batch(0, 0))
+            _receive_until(phone, "ack")
+            assert _receive_until(paired, "pose")["phone_id"] == "p-1"
+            assert _receive_until(owner, "pose")["phone_id"] == "p-1"
+            stranger.send_json({"type": "ping", "id": 5})
+            seen = []
+            while (message := stranger.receive_json())["type"] != "pong":
+                seen.append(message)
+            assert all(m["type"] == "phones" and m["phones"] == [] for m in seen), seen
+    # The pairing is kept: a reloaded viewer with its token sees the phone again.
+    token_client = _client(tmp_path, access_key="k" * 32)
+    with token_client.websocket_connect("/ws/viewer") as other:
+        assert other.receive_json()["pair_code"] != code
+    hub_token = None
+    for session in token_client.app.state.hub.pairings._by_token.values():  # type: ignore[attr-defined]
+        if session.code == code:
+            hub_token = session.token
+    assert hub_token is not None
+    with token_client.websocket_connect(f"/ws/viewer?token={hub_token}") as again:
+        assert again.receive_json()["pair_code"] == code
+        assert [p["phone_id"] for p in _receive_until(again, "phones")["phones"]] == []  # gone
+    assert token_client.app.state.hub.token_phones(hub_token) == {"p-1"}  # type: ignore[attr-defined]
+
+
+def test_wrong_pair_code_and_wrong_key(tmp_path: Path) -> None:
+    client = _client(tmp_path, access_key="right-key")
+    with client.websocket_connect("/ws/viewer?key=wrong") as viewer:
+        assert viewer.receive_json()["code"] == "bad_key"
+        assert viewer.receive()["code"] == 4003
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "p-2", "pair": "AAAAAA"})
+        assert _receive_until(phone, "welcome")["paired"] is False
+        assert _receive_until(phone, "error")["code"] == "unknown_pair_code"
+
+
+def test_message_rate_is_limited_per_connection(tmp_path: Path) -> None:
+    client = _client(tmp_path, limits=LiveLimits(max_messages_per_s=5.0))
+    with client.websocket_connect("/ws/phone") as phone:
+        for k in range(15):
+            phone.send_json({"type": "ping", "id": k})
+        replies = [phone.receive_json() for _ in range(15)]
+    codes = [r.get("code") for r in replies if r["type"] == "error"]
+    assert "rate_limited" in codes and sum(r["type"] == "pong" for r in replies) >= 10
+
+
+def test_server_full_refuses_new_phones(tmp_path: Path) -> None:
+    client = _client(tmp_path, limits=LiveLimits(max_phones=1))
+    with client.websocket_connect("/ws/phone") as first:
+        first.send_json({"type": "hello", "protocol": 1, "device_id": "first"})
+        _receive_until(first, "welcome")
+        with client.websocket_connect("/ws/phone") as second:
+            second.send_json({"type": "hello", "protocol": 1, "device_id": "second"})
+            assert second.receive_json()["code"] == "server_full"
+            assert second.receive()["code"] == 4013
+
+
+def test_silent_phone_is_timed_out_and_its_trial_closed_later(tmp_path: Path) -> None:
+    client = _client(tmp_path, limits=LiveLimits(phone_timeout_s=0.3, resume_window_s=0.0))
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "silent")
+        phone.send_json(_batch(0, 0))
+        _receive_until(phone, "ack")
+        while (message := phone.receive())["type"] != "websocket.close":
+            pass
+        assert message["code"] == 4010
+    hub: Hub = client.app.state.hub  # type: ignore[attr-defined]
+    hub.reap()
+    assert "silent" not in hub.phones
+    assert Archive(tmp_path / "recordings").meta(trial_id)["status"] == "complete"

@@ -13,7 +13,9 @@ const MAX_ABS_ANGULAR_RATE = 200; // rad/s
 const MAX_TIME = 1e9; // s
 const UNIT_NORM_TOLERANCE = 0.01;
 const IDENTIFIER = /^[A-Za-z0-9_-]{1,64}$/;
-const PHONE_TYPES = ["hello", "trial_start", "batch", "trial_stop", "ping"];
+const PAIR_CODE = /^[A-HJ-NP-Z2-9]{6}$/;
+const MAX_TRUTH_LENGTH = 1000; // m
+const PHONE_TYPES = ["hello", "trial_start", "batch", "trial_stop", "ping", "visibility"];
 
 export type CheckResult = { ok: true } | { ok: false; code: ErrorCode; message: string };
 
@@ -73,24 +75,50 @@ function sample(value: unknown, index: number): number {
   return t;
 }
 
+function truth(value: unknown): void {
+  if (value === undefined || value === null) return;
+  if (typeof value !== "object" || Array.isArray(value)) throw new Invalid("truth: an object");
+  const data = value as Json;
+  const key = data["kind"] === "distance" ? "distance_m" : data["kind"] === "semicircle" ? "radius_m" : null;
+  if (key === null) throw new Invalid("truth.kind: distance or semicircle");
+  only(data, ["kind", key]);
+  const length = data[key];
+  if (typeof length !== "number" || !(length > 0) || length > MAX_TRUTH_LENGTH) {
+    throw new Invalid(`truth.${key}: a length in m, > 0 and <= ${MAX_TRUTH_LENGTH}`);
+  }
+}
+
 function check(data: Json): void {
   switch (data["type"]) {
     case "hello":
-      only(data, ["type", "protocol", "device_id", "user_agent", "label"]);
+      only(data, ["type", "protocol", "device_id", "user_agent", "label", "pair", "trial_id"]);
       if (!isInteger(data["protocol"])) throw new Invalid("protocol: an integer");
       if (typeof data["device_id"] !== "string") throw new Invalid("device_id: required string");
       optionalString(data, "device_id", 64, IDENTIFIER);
       optionalString(data, "user_agent", 500);
       optionalString(data, "label", 200);
+      if (data["pair"] !== null) optionalString(data, "pair", 6, PAIR_CODE);
+      if (data["trial_id"] !== null) optionalString(data, "trial_id", 64, IDENTIFIER);
       return;
     case "trial_start": {
-      only(data, ["type", "name", "kind", "tracker"]);
+      only(data, ["type", "name", "kind", "tracker", "truth", "calibration_id"]);
       optionalString(data, "name", 200);
       const kind = data["kind"];
       if (kind !== undefined && kind !== "trial" && kind !== "calibration" && kind !== "measure") {
         throw new Invalid("kind: trial, calibration or measure");
       }
       if (data["tracker"] !== null) optionalString(data, "tracker", 64, IDENTIFIER);
+      if (data["calibration_id"] !== null) optionalString(data, "calibration_id", 64, IDENTIFIER);
+      truth(data["truth"]);
+      return;
+    }
+    case "visibility": {
+      only(data, ["type", "hidden", "t"]);
+      if (typeof data["hidden"] !== "boolean") throw new Invalid("hidden: true or false");
+      const t = data["t"];
+      if (typeof t !== "number" || !Number.isFinite(t) || t < 0 || t > MAX_TIME) {
+        throw new Invalid("t: a finite time in seconds, 0 <= t <= 1e9");
+      }
       return;
     }
     case "batch": {

@@ -48,15 +48,34 @@ export interface HelloMessage {
   user_agent: string;
   /** Optional name the user gave the phone, ≤ 200 characters. */
   label?: string;
+  /** A viewer's pair code (6 of A–Z without I and O, 2–9), from the phone URL's ?pair=. */
+  pair?: string | null;
+  /** The trial this phone still holds open; the server resumes it when it can. */
+  trial_id?: string | null;
 }
 
 export type TrialKind = "trial" | "calibration" | "measure";
+
+/** Ground truth the user states for a trial. */
+export type TrialTruth =
+  | { kind: "distance"; /** m, straight, rest to rest */ distance_m: number }
+  | { kind: "semicircle"; /** m */ radius_m: number };
 
 export interface TrialStartMessage {
   type: "trial_start";
   name?: string;
   kind?: TrialKind;
   tracker?: string;
+  truth?: TrialTruth | null;
+  /** null: the device's current calibration; "none": no calibration. */
+  calibration_id?: string | null;
+}
+
+/** The page was hidden or shown; t on the sample clock (s). */
+export interface VisibilityMessage {
+  type: "visibility";
+  hidden: boolean;
+  t: number;
 }
 
 export interface BatchMessage {
@@ -81,7 +100,8 @@ export type PhoneMessage =
   | TrialStartMessage
   | BatchMessage
   | TrialStopMessage
-  | PingMessage;
+  | PingMessage
+  | VisibilityMessage;
 
 // ---------------------------------------------------------------- viewer → server (/ws/viewer)
 
@@ -108,6 +128,82 @@ export interface WelcomeMessage {
    * Absent from servers older than this key: the phone then finds out by resending.
    */
   trial?: OpenTrial | null;
+  /** The device's current calibration, or null. */
+  calibration?: CalibrationSummary | null;
+  /** The phone is paired with a viewer. */
+  paired?: boolean;
+}
+
+/** A fitted accelerometer calibration, as the server keeps it. */
+export interface CalibrationSummary {
+  calibration_id: string;
+  device_id: string;
+  created_ms: number;
+  method: "four-pose" | "six-face" | string;
+  /** m/s², the raw reading at zero specific force, per axis. */
+  bias: Vector3;
+  /** 3×3, calibrated = gain · (raw − bias). */
+  gain: [Vector3, Vector3, Vector3];
+  /** mg, RMS over the poses of |calibrated mean| − g. */
+  residual_mg: number | null;
+  poses: { label: string; residual_mg: number; start_s: number | null; end_s: number | null }[];
+  verdict: "good" | "fair" | "poor" | string;
+  verdict_text: string;
+}
+
+/** A move between two rests: the tape measure. Start frame, m. */
+export interface Measurement {
+  trial_id: string;
+  index: number;
+  /** s, phone clock */
+  t_start: number;
+  t_end: number;
+  distance_m: number;
+  /** m, 1σ; null when the tracker gives no uncertainty. */
+  distance_sigma_m: number | null;
+  displacement_m: Vector3;
+  displacement_sigma_m: Vector3 | null;
+  path_length_m: number;
+}
+
+export interface MeasurementMessage extends Measurement {
+  type: "measurement";
+  phone_id: string;
+}
+
+/** Replaces every provisional path point with t >= from_t. */
+export interface CorrectionMessage {
+  type: "correction";
+  phone_id: string;
+  trial_id: string;
+  tracker: string;
+  from_t: number;
+  path: [number, number, number, number][];
+}
+
+/** What a finished trial (kind trial or measure) measured. */
+export interface TrialResult {
+  tracker: string;
+  /** m, path length */
+  distance_m: number;
+  /** m, start → end, start frame */
+  displacement_m: Vector3;
+  duration_s: number;
+  measurements: Measurement[];
+  truth: TrialTruth | null;
+  /** m, |‖displacement‖ − the true distance (2r for a semicircle)|, when truth was given. */
+  error_m: number | null;
+}
+
+/** First message on /ws/viewer. */
+export interface ViewerWelcomeMessage {
+  type: "viewer_welcome";
+  /** Keep it (localStorage) and reconnect with ?token= to keep the pair code and pairings. */
+  viewer_token: string;
+  pair_code: string;
+  /** The phone page's URL with ?pair=, for the QR code; "" when unknown. */
+  phone_url: string;
+  access: "paired" | "all";
 }
 
 /** welcome.trial: resume by sending batches from next_seq on, without a new trial_start. */
@@ -123,6 +219,7 @@ export interface TrialStartedMessage {
   trial_id: string;
   tracker: string;
   kind: string;
+  calibration_id?: string | null;
 }
 
 export interface AckMessage {
@@ -138,6 +235,26 @@ export interface TrialStoppedMessage {
   samples: number;
   /** s */
   duration_s: number;
+  kind?: string;
+  /** Kind trial or measure. */
+  result?: TrialResult;
+  /** Kind calibration: the fitted calibration, or null with calibration_error saying why. */
+  calibration?: CalibrationSummary | null;
+  calibration_error?: string | null;
+}
+
+/** Per-sample values of one batch, for live plots. */
+export interface PoseSeries {
+  t: number[];
+  /** m/s², accelerometer including gravity, device frame */
+  a: number[][];
+  /** m/s², gravity-free, start frame */
+  a_world: number[][];
+  /** rad/s, null entries where the phone gave no gyro */
+  w: (number | null)[][];
+  /** m/s, start frame */
+  v: number[][];
+  rest: boolean[];
 }
 
 export interface PoseMessage {
@@ -163,6 +280,7 @@ export interface PoseMessage {
   rate_hz: number;
   /** ms, server wall clock (epoch) when the batch arrived. */
   server_ms: number;
+  series?: PoseSeries;
 }
 
 export interface PongMessage {
@@ -180,6 +298,11 @@ export type ErrorCode =
   | "out_of_order"
   | "time_backwards"
   | "unknown_tracker"
+  | "unknown_calibration"
+  | "unknown_pair_code"
+  | "rate_limited"
+  | "server_full"
+  | "bad_key"
   | "storage";
 
 export interface ErrorMessage {
@@ -218,11 +341,17 @@ export type ServerMessage =
   | PoseMessage
   | PongMessage
   | ErrorMessage
-  | PhonesMessage;
+  | PhonesMessage
+  | CorrectionMessage
+  | MeasurementMessage
+  | ViewerWelcomeMessage;
 
 /** WebSocket close codes the server uses. */
 export const CLOSE_PROTOCOL_VERSION = 4002;
+export const CLOSE_FORBIDDEN = 4003;
 export const CLOSE_TOO_MANY_ERRORS = 4008;
+export const CLOSE_TIMEOUT = 4010;
+export const CLOSE_SERVER_FULL = 4013;
 
 // ---------------------------------------------------------------- validation of what arrives
 
@@ -310,6 +439,118 @@ function phoneInfo(value: unknown): PhoneInfo {
   };
 }
 
+function nullableBoolean(data: JsonObject, key: string): boolean | undefined {
+  const value = data[key];
+  if (value === null || value === undefined) return undefined;
+  return boolean(data, key);
+}
+
+function pathPoints(value: unknown): [number, number, number, number][] {
+  if (!Array.isArray(value)) fail("path must be a list of [t, x, y, z]");
+  return value.map((point) => numbers(point, 4, "path point")) as [number, number, number, number][];
+}
+
+function calibrationSummary(value: unknown): CalibrationSummary {
+  if (!isObject(value)) fail("calibration must be an object or null");
+  const gain = value["gain"];
+  if (!Array.isArray(gain) || gain.length !== 3) fail("calibration.gain must be 3×3");
+  const poses = value["poses"];
+  if (!Array.isArray(poses)) fail("calibration.poses must be a list");
+  return {
+    calibration_id: string(value, "calibration_id"),
+    device_id: string(value, "device_id"),
+    created_ms: finite(value, "created_ms"),
+    method: string(value, "method"),
+    bias: numbers(value["bias"], 3, "calibration.bias") as Vector3,
+    gain: gain.map((row) => numbers(row, 3, "calibration.gain row")) as CalibrationSummary["gain"],
+    residual_mg: nullableFinite(value, "residual_mg"),
+    poses: poses.map((pose) => {
+      if (!isObject(pose)) fail("each calibration pose must be an object");
+      return {
+        label: string(pose, "label"),
+        residual_mg: finite(pose, "residual_mg"),
+        start_s: nullableFinite(pose, "start_s"),
+        end_s: nullableFinite(pose, "end_s"),
+      };
+    }),
+    verdict: string(value, "verdict"),
+    verdict_text: string(value, "verdict_text"),
+  };
+}
+
+function measurement(value: unknown): Measurement {
+  if (!isObject(value)) fail("a measurement must be an object");
+  const sigma = value["displacement_sigma_m"];
+  return {
+    trial_id: string(value, "trial_id"),
+    index: integer(value, "index"),
+    t_start: finite(value, "t_start"),
+    t_end: finite(value, "t_end"),
+    distance_m: finite(value, "distance_m"),
+    distance_sigma_m: nullableFinite(value, "distance_sigma_m"),
+    displacement_m: numbers(value["displacement_m"], 3, "displacement_m") as Vector3,
+    displacement_sigma_m:
+      sigma === null || sigma === undefined
+        ? null
+        : (numbers(sigma, 3, "displacement_sigma_m") as Vector3),
+    path_length_m: finite(value, "path_length_m"),
+  };
+}
+
+function truth(value: unknown): TrialTruth | null {
+  if (value === null || value === undefined) return null;
+  if (!isObject(value)) fail("truth must be an object or null");
+  if (value["kind"] === "distance") return { kind: "distance", distance_m: finite(value, "distance_m") };
+  if (value["kind"] === "semicircle") return { kind: "semicircle", radius_m: finite(value, "radius_m") };
+  return fail("truth.kind must be distance or semicircle");
+}
+
+function trialResult(value: unknown): TrialResult {
+  if (!isObject(value)) fail("result must be an object");
+  const measurements = value["measurements"];
+  if (!Array.isArray(measurements)) fail("result.measurements must be a list");
+  return {
+    tracker: string(value, "tracker"),
+    distance_m: finite(value, "distance_m"),
+    displacement_m: numbers(value["displacement_m"], 3, "result.displacement_m") as Vector3,
+    duration_s: finite(value, "duration_s"),
+    measurements: measurements.map(measurement),
+    truth: truth(value["truth"]),
+    error_m: nullableFinite(value, "error_m"),
+  };
+}
+
+function series(value: unknown): PoseSeries {
+  if (!isObject(value)) fail("series must be an object");
+  const t = value["t"];
+  if (!Array.isArray(t)) fail("series.t must be a list");
+  const n = t.length;
+  const rows = (key: string, allowNull: boolean): (number | null)[][] => {
+    const list = value[key];
+    if (!Array.isArray(list) || list.length !== n) fail(`series.${key} must have ${n} rows`);
+    return list.map((row) => {
+      if (!Array.isArray(row) || row.length !== 3) fail(`series.${key} rows must be 3 values`);
+      for (const item of row) {
+        const ok = typeof item === "number" ? Number.isFinite(item) : allowNull && item === null;
+        if (!ok) fail(`series.${key} must hold finite numbers`);
+      }
+      return row as (number | null)[];
+    });
+  };
+  const rest = value["rest"];
+  if (!Array.isArray(rest) || rest.length !== n || !rest.every((r) => typeof r === "boolean")) {
+    fail("series.rest must be one boolean per sample");
+  }
+  return {
+    t: numbers(t, n, "series.t"),
+    a: rows("a", false) as number[][],
+    a_world: rows("a_world", false) as number[][],
+    w: rows("w", true),
+    v: rows("v", false) as number[][],
+    rest: rest as boolean[],
+  };
+}
+
 function openTrial(value: unknown): OpenTrial {
   if (!isObject(value)) fail("trial must be an object or null");
   const nextSeq = integer(value, "next_seq");
@@ -330,28 +571,51 @@ function check(data: JsonObject): ServerMessage {
       };
       if (data["trial"] === null) message.trial = null;
       else if (data["trial"] !== undefined) message.trial = openTrial(data["trial"]);
+      if (data["calibration"] === null) message.calibration = null;
+      else if (data["calibration"] !== undefined) {
+        message.calibration = calibrationSummary(data["calibration"]);
+      }
+      const paired = nullableBoolean(data, "paired");
+      if (paired !== undefined) message.paired = paired;
       return message;
     }
-    case "trial_started":
-      return {
+    case "trial_started": {
+      const message: TrialStartedMessage = {
         type: "trial_started",
         trial_id: string(data, "trial_id"),
         tracker: string(data, "tracker"),
         kind: string(data, "kind"),
       };
+      if (data["calibration_id"] !== undefined) {
+        message.calibration_id = nullableString(data, "calibration_id");
+      }
+      return message;
+    }
     case "ack":
       return { type: "ack", seq: integer(data, "seq"), samples: integer(data, "samples") };
-    case "trial_stopped":
-      return {
+    case "trial_stopped": {
+      const message: TrialStoppedMessage = {
         type: "trial_stopped",
         trial_id: string(data, "trial_id"),
         samples: integer(data, "samples"),
         duration_s: finite(data, "duration_s"),
       };
+      const kind = nullableString(data, "kind");
+      if (kind !== null) message.kind = kind;
+      if (data["result"] !== undefined && data["result"] !== null) {
+        message.result = trialResult(data["result"]);
+      }
+      if (data["calibration"] === null) message.calibration = null;
+      else if (data["calibration"] !== undefined) {
+        message.calibration = calibrationSummary(data["calibration"]);
+      }
+      if (data["calibration_error"] !== undefined) {
+        message.calibration_error = nullableString(data, "calibration_error");
+      }
+      return message;
+    }
     case "pose": {
-      const path = data["path"];
-      if (!Array.isArray(path)) fail("path must be a list of [t, x, y, z]");
-      return {
+      const message: PoseMessage = {
         type: "pose",
         phone_id: string(data, "phone_id"),
         trial_id: string(data, "trial_id"),
@@ -362,9 +626,35 @@ function check(data: JsonObject): ServerMessage {
         p: numbers(data["p"], 3, "p") as Vector3,
         v: numbers(data["v"], 3, "v") as Vector3,
         rest: boolean(data, "rest"),
-        path: path.map((point) => numbers(point, 4, "path point")) as PoseMessage["path"],
+        path: pathPoints(data["path"]),
         rate_hz: finite(data, "rate_hz"),
         server_ms: finite(data, "server_ms"),
+      };
+      if (data["series"] !== undefined && data["series"] !== null) {
+        message.series = series(data["series"]);
+      }
+      return message;
+    }
+    case "correction":
+      return {
+        type: "correction",
+        phone_id: string(data, "phone_id"),
+        trial_id: string(data, "trial_id"),
+        tracker: string(data, "tracker"),
+        from_t: finite(data, "from_t"),
+        path: pathPoints(data["path"]),
+      };
+    case "measurement":
+      return { type: "measurement", phone_id: string(data, "phone_id"), ...measurement(data) };
+    case "viewer_welcome": {
+      const access = string(data, "access");
+      if (access !== "paired" && access !== "all") fail("access must be paired or all");
+      return {
+        type: "viewer_welcome",
+        viewer_token: string(data, "viewer_token"),
+        pair_code: string(data, "pair_code"),
+        phone_url: string(data, "phone_url"),
+        access,
       };
     }
     case "pong":

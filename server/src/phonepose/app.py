@@ -2,28 +2,28 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from fastapi import Depends, FastAPI, Request, WebSocket
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from phonepose import __version__, viewer_routes
-from phonepose.archive import Archive, ArchiveError, TrialNotFound
-from phonepose.canonical_csv import CsvFormatError, read_csv
+from phonepose import __version__, api_trials, security, viewer_routes
+from phonepose.archive import Archive
 from phonepose.core import trackers
-from phonepose.live import Hub
+from phonepose.live import Hub, LiveLimits
+from phonepose.pairing import Pairings
 from phonepose.settings import Settings
 
 NOT_BUILT = """<!doctype html><html><head><meta charset="utf-8"><title>phonepose</title></head>
 <body><h1>phonepose</h1><p>The web app is not built. Run <code>make run</code> (it builds it) or
 <code>cd web && npm ci && npm run build</code>.</p></body></html>"""
 
-
-MAX_IMPORT_BYTES = 64 * 1024 * 1024  # bytes, the largest CSV accepted for import
 
 
 def _hub(request: Request) -> Hub:
@@ -40,20 +40,58 @@ HubDependency = Annotated[Hub, Depends(_hub)]
 ArchiveDependency = Annotated[Archive, Depends(_archive)]
 
 
+def phone_url(settings: Settings) -> str:
+    """The phone page's address as a phone on the LAN reaches it (HTTPS: motion needs it)."""
+    from phonepose.netinfo import lan_addresses
+
+    if settings.public_host:
+        host = settings.public_host
+    else:
+        lan = lan_addresses() if settings.https_host not in ("127.0.0.1", "localhost") else []
+        host = lan[0] if lan else "127.0.0.1"
+    if settings.https:
+        return f"https://{host}:{settings.https_port}/phone/"
+    return f"http://{settings.http_host}:{settings.http_port}/phone/"
+
+
+def _limits(settings: Settings) -> LiveLimits:
+    defaults = LiveLimits()
+    return LiveLimits(
+        max_messages_per_s=getattr(settings, "max_messages_per_s", defaults.max_messages_per_s),
+        max_phones=getattr(settings, "max_phones", defaults.max_phones),
+        phone_timeout_s=getattr(settings, "phone_timeout_s", defaults.phone_timeout_s),
+        resume_window_s=getattr(settings, "resume_window_s", defaults.resume_window_s),
+    )
+
+
 def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> FastAPI:
     archive = Archive(settings.recordings)
-    hub = Hub(archive, default_tracker=settings.tracker)
+    archive.open()  # migrate, recover trials a crash left open (→ interrupted), index
+    hub = Hub(
+        archive,
+        default_tracker=settings.tracker,
+        pairings=Pairings(settings.state_dir / "pairings.json"),
+        access_key=getattr(settings, "access_key", None),
+        phone_url=phone_url(settings),
+        limits=_limits(settings),
+    )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        reaper = asyncio.create_task(hub.run_reaper())
         yield
+        reaper.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await reaper
         hub.close_all(status="interrupted")
 
     app = FastAPI(title="phonepose", version=__version__, lifespan=lifespan)
     app.state.settings = settings
     app.state.archive = archive
     app.state.hub = hub
+    security.install(app, settings)  # headers, origins, size and connection limits
     app.include_router(viewer_routes.router)  # the report and the pairing QR code
+    app.include_router(api_trials.router)  # trials, runs, calibrations (the archive)
 
     @app.get("/api/health")
     def health() -> dict[str, Any]:
@@ -71,60 +109,6 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
     @app.get("/api/phones")
     def list_phones(hub: HubDependency) -> dict[str, Any]:
         return hub.phones_message()
-
-    @app.get("/api/trials")
-    def list_trials(archive: ArchiveDependency) -> dict[str, Any]:
-        return {"trials": archive.trials()}
-
-    @app.get("/api/trials/{trial_id}")
-    def trial_meta(trial_id: str, archive: ArchiveDependency) -> dict[str, Any]:
-        try:
-            return archive.meta(trial_id)
-        except TrialNotFound as error:
-            raise HTTPException(status_code=404, detail=str(error)) from None
-
-    @app.get("/api/trials/{trial_id}/samples.jsonl")
-    def trial_samples(trial_id: str, archive: ArchiveDependency) -> FileResponse:
-        try:
-            path = archive.raw_path(trial_id)
-        except TrialNotFound as error:
-            raise HTTPException(status_code=404, detail=str(error)) from None
-        return FileResponse(path, media_type="application/x-ndjson", filename=f"{trial_id}.jsonl")
-
-    @app.get("/api/trials/{trial_id}/trial.csv")
-    def trial_csv(trial_id: str, archive: ArchiveDependency) -> Response:
-        """The trial as a canonical CSV (t from its first sample; OS orientation as os_q*)."""
-        try:
-            text = archive.export_csv(trial_id)
-        except TrialNotFound as error:
-            raise HTTPException(status_code=404, detail=str(error)) from None
-        except ArchiveError as error:
-            raise HTTPException(status_code=409, detail=str(error)) from None
-        return Response(
-            text,
-            media_type="text/csv",
-            headers={"Content-Disposition": f'attachment; filename="{trial_id}.csv"'},
-        )
-
-    @app.post("/api/trials/import", status_code=201)
-    async def import_trial(
-        request: Request, archive: ArchiveDependency, name: str = ""
-    ) -> dict[str, Any]:
-        """Import a canonical CSV (the request body) as a new trial."""
-        body = await request.body()
-        if len(body) > MAX_IMPORT_BYTES:
-            raise HTTPException(status_code=413, detail="the CSV is larger than 64 MiB")
-        try:
-            recording = read_csv(body)
-        except CsvFormatError as error:
-            raise HTTPException(status_code=422, detail=str(error)) from None
-        try:
-            trial_id = archive.import_recording(
-                recording, name=name[:200], tracker=None, phone_id=None, user_agent="import"
-            )
-        except ArchiveError as error:
-            raise HTTPException(status_code=507, detail=str(error)) from None
-        return archive.meta(trial_id)
 
     if ca_certificate is not None:
         certificate = ca_certificate

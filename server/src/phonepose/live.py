@@ -1,10 +1,18 @@
 """The live path: phones stream batches in, trackers run, viewers get poses out.
 
 One :class:`Hub` per server. Each phone connection walks a small state machine
-(:class:`PhoneState`); each accepted batch is stored by the archive *before* it is
-acknowledged, then fed to the trial's tracker, whose poses (in the start frame) go to the
-phone and to every viewer watching it. A viewer has a one-slot mailbox per phone, so a slow
-viewer only ever misses old poses; it never slows a phone or the archive.
+(:class:`Stage`); each accepted batch is stored by the archive *before* it is acknowledged,
+then fed to the trial's tracker. Its poses (in the start frame) go to the phone and to every
+viewer allowed to see it; when the tracker revises a finished move, a ``correction`` replaces
+the provisional path, and the move's ``measurement`` (the tape measure) follows.
+
+A viewer has a mailbox: the latest pose per phone (a slow viewer only ever misses old poses; it
+never slows a phone or the archive) and an ordered queue of the rare messages that must not be
+dropped (corrections, measurements).
+
+Who sees what: with no access key configured the server is open (every viewer sees every
+phone). With one, a viewer sees the phones paired with its session (:mod:`phonepose.pairing`),
+or every phone when it gives the key.
 """
 
 from __future__ import annotations
@@ -13,33 +21,84 @@ import asyncio
 import contextlib
 import enum
 import logging
+import secrets
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from starlette.websockets import WebSocket, WebSocketDisconnect
+from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from phonepose import protocol
-from phonepose.archive import Archive, ArchiveError, TrialWriter
+from phonepose.archive import Archive, ArchiveError
+from phonepose.core import quaternion as quat
 from phonepose.core import trackers
+from phonepose.core.calibration import (
+    GRAVITY,
+    AccelerometerCalibration,
+    CalibrationError,
+    calibrate,
+)
 from phonepose.core.samples import Samples
-from phonepose.core.trackers.base import StartFrame, Tracker
-from phonepose.protocol import Batch, Hello, Ping, ProtocolError, TrialStart, TrialStop, Watch
+from phonepose.core.trackers.base import (
+    Correction,
+    Poses,
+    Segment,
+    StartFrame,
+    Tracker,
+    TrajectoryBuilder,
+    Update,
+)
+from phonepose.pairing import Pairings, ViewerSession
+from phonepose.protocol import (
+    Batch,
+    Hello,
+    Ping,
+    ProtocolError,
+    TrialStart,
+    TrialStop,
+    Visibility,
+    Watch,
+)
 
 log = logging.getLogger("phonepose.live")
 
 ANNOUNCE_INTERVAL_MS = 1000.0  # ms between refreshes of the viewers' phone list while streaming
 RATE_WINDOW = 2.0  # s of sample times over which the sample rate is measured
 PATH_POINTS_LIMIT = 4000  # path points kept in a slow viewer's mailbox before old ones go
+EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer before old ones go
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
+MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
+REAP_INTERVAL_S = 1.0  # s between checks for timed-out phones and abandoned trials
+
 CLOSE_PROTOCOL_VERSION = 4002
+CLOSE_FORBIDDEN = 4003
 CLOSE_TOO_MANY_ERRORS = 4008
+CLOSE_TIMEOUT = 4010
+CLOSE_SERVER_FULL = 4013
+
+# Calibration verdicts: RMS over the poses of |calibrated mean| − g.
+GOOD_RESIDUAL_MG = 5.0  # mg; the benchmark's six-face fits land near 1–2 mg
+FAIR_RESIDUAL_MG = 15.0  # mg; beyond this, position drifts visibly within a second
+
+
+@dataclass(frozen=True)
+class LiveLimits:
+    """Limits of the live path (the README's settings table gives the why of each)."""
+
+    max_messages_per_s: float = 50.0  # per connection, sustained; bursts of twice that pass
+    max_phones: int = 250  # phones connected or holding an open trial
+    phone_timeout_s: float = 20.0  # s without any message before a phone's socket is closed
+    resume_window_s: float = 300.0  # s a disconnected phone's trial waits to be resumed
 
 
 def _now_ms() -> float:
     return time.time() * 1000.0
+
+
+def _round_list(values: Any, digits: int) -> list[float]:
+    return [round(float(v), digits) for v in values]
 
 
 def samples_from_batch(batch: Batch) -> Samples:
@@ -61,13 +120,38 @@ class Stage(enum.Enum):
     READY = "ready"
 
 
+class RateLimit:
+    """A token bucket: ``rate`` messages a second sustained, bursts of ``2 · rate``."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.capacity = 2.0 * rate
+        self.tokens = self.capacity
+        self.last = time.monotonic()
+
+    def allow(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.capacity, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
 @dataclass
 class Trial:
-    writer: TrialWriter
+    writer: Any  # archive.TrialWriter
     tracker: Tracker
     tracker_name: str
     kind: str
+    truth: dict[str, Any] | None = None
+    calibration_id: str | None = None
     start_frame: StartFrame = field(default_factory=StartFrame)
+    builder: TrajectoryBuilder = field(default_factory=TrajectoryBuilder)
+    times: list[np.ndarray] = field(default_factory=list)  # sample times of every batch
+    measurements: list[dict[str, Any]] = field(default_factory=list)
+    hidden_intervals: list[list[float | None]] = field(default_factory=list)
     next_seq: int = 0
     samples: int = 0
     last_t: float | None = None
@@ -75,7 +159,13 @@ class Trial:
 
     @property
     def trial_id(self) -> str:
-        return self.writer.trial_id
+        trial_id: str = self.writer.trial_id
+        return trial_id
+
+    def all_times(self) -> np.ndarray:
+        if len(self.times) > 1:
+            self.times = [np.concatenate(self.times)]
+        return self.times[0] if self.times else np.zeros(0)
 
 
 @dataclass
@@ -88,7 +178,7 @@ class Phone:
     socket: WebSocket | None = None
     trial: Trial | None = None
     sample_times: deque[float] = field(default_factory=lambda: deque(maxlen=1000))
-    disconnected_at: float | None = None
+    disconnected_at: float | None = None  # time.monotonic() of the last disconnect
     announced_ms: float = 0.0  # server clock of the last phones message about this phone
 
     @property
@@ -106,23 +196,30 @@ class Phone:
             "connected": self.socket is not None,
             "trial_id": self.trial.trial_id if self.trial else None,
             "tracker": self.trial.tracker_name if self.trial else None,
+            "kind": self.trial.kind if self.trial else None,
             "rate_hz": round(self.rate_hz, 2),
             "samples": self.trial.samples if self.trial else 0,
         }
 
 
 class Viewer:
-    """A viewer connection with a mailbox: the latest message per phone, sent when it can."""
+    """A viewer connection with a mailbox: the latest pose per phone, and ordered events."""
 
-    def __init__(self, socket: WebSocket) -> None:
+    def __init__(self, socket: WebSocket, session: ViewerSession, *, sees_all: bool) -> None:
         self.socket = socket
-        self.watching: set[str] = set()  # empty: every phone
+        self.session = session
+        self.sees_all = sees_all
+        self.watching: set[str] = set()  # empty: every phone it may see
         self._poses: dict[str, dict[str, Any]] = {}
+        self._events: deque[dict[str, Any]] = deque()
         self._phones: dict[str, Any] | None = None
         self._wake = asyncio.Event()
 
+    def may_see(self, phone_id: str) -> bool:
+        return self.sees_all or phone_id in self.session.phones
+
     def wants(self, phone_id: str) -> bool:
-        return not self.watching or phone_id in self.watching
+        return self.may_see(phone_id) and (not self.watching or phone_id in self.watching)
 
     def post_phones(self, message: dict[str, Any]) -> None:
         self._phones = message
@@ -132,10 +229,30 @@ class Viewer:
         phone_id = message["phone_id"]
         waiting = self._poses.get(phone_id)
         if waiting is not None and waiting["trial_id"] == message["trial_id"]:
-            # Not yet sent: replace the pose, keep the path so the drawn path has no gap.
+            # Not yet sent: replace the pose, keep the path and series so nothing has a gap.
             path = waiting["path"] + message["path"]
-            message = {**message, "path": path[-PATH_POINTS_LIMIT:]}
+            series = {
+                key: (waiting["series"][key] + values)[-PATH_POINTS_LIMIT:]
+                for key, values in message["series"].items()
+            }
+            message = {**message, "path": path[-PATH_POINTS_LIMIT:], "series": series}
         self._poses[phone_id] = message
+        self._wake.set()
+
+    def post_event(self, message: dict[str, Any]) -> None:
+        """A message that must arrive, in order, after the poses it revises.
+
+        A message without a ``phone_id`` (a pong) comes after every pose already posted, so a
+        viewer's ping tells it when all it was sent before has arrived.
+        """
+        phone_ids = [message["phone_id"]] if "phone_id" in message else list(self._poses)
+        for phone_id in phone_ids:
+            waiting = self._poses.pop(phone_id, None)
+            if waiting is not None:
+                self._events.append(waiting)
+        self._events.append(message)
+        while len(self._events) > EVENTS_LIMIT:
+            self._events.popleft()
         self._wake.set()
 
     async def pump(self) -> None:
@@ -146,43 +263,146 @@ class Viewer:
             if self._phones is not None:
                 message, self._phones = self._phones, None
                 await self.socket.send_json(message)
+            while self._events:
+                await self.socket.send_json(self._events.popleft())
             while self._poses:
                 phone_id = next(iter(self._poses))
                 await self.socket.send_json(self._poses.pop(phone_id))
 
 
+def calibration_summary(
+    calibration: AccelerometerCalibration, *, device_id: str, created_ms: int
+) -> dict[str, Any]:
+    """What a phone shows and the archive keeps of a fitted calibration."""
+    residual = calibration.residual_mg if calibration.residual_mg is not None else float("nan")
+    if residual <= GOOD_RESIDUAL_MG:
+        verdict = "good"
+    elif residual <= FAIR_RESIDUAL_MG:
+        verdict = "fair"
+    else:
+        verdict = "poor"
+    worst = max(calibration.poses, key=lambda p: abs(p.residual_mg), default=None)
+    text = f"{verdict}: the poses agree with 1 g to {residual:.1f} mg RMS"
+    if worst is not None:
+        text += f" (worst {worst.residual_mg:+.1f} mg, {worst.label})"
+    if calibration.method == "four-pose":
+        text += (
+            "; the four-pose method trusts the phone to sit exactly on each face, "
+            "the six-face extension does not"
+        )
+    return {
+        "device_id": device_id,
+        "created_ms": created_ms,
+        "method": calibration.method,
+        "bias": _round_list(calibration.bias, 6),
+        "gain": [_round_list(row, 6) for row in calibration.gain],
+        "residual_mg": None if calibration.residual_mg is None else round(residual, 3),
+        "poses": [
+            {
+                "label": pose.label,
+                "residual_mg": round(pose.residual_mg, 3),
+                "start_s": pose.start_s,
+                "end_s": pose.end_s,
+            }
+            for pose in calibration.poses
+        ],
+        "verdict": verdict,
+        "verdict_text": text,
+        "model": calibration.to_json(),
+    }
+
+
 class Hub:
-    def __init__(self, archive: Archive, *, default_tracker: str | None = None) -> None:
+    def __init__(
+        self,
+        archive: Archive,
+        *,
+        default_tracker: str | None = None,
+        pairings: Pairings | None = None,
+        access_key: str | None = None,
+        phone_url: str = "",
+        limits: LiveLimits | None = None,
+    ) -> None:
         self.archive = archive
         self.default_tracker = default_tracker or trackers.default_name()
         if self.default_tracker not in trackers.names():
             raise ValueError(f"unknown tracker {self.default_tracker!r}")
+        self.pairings = pairings if pairings is not None else Pairings()
+        self.access_key = access_key or None
+        self.phone_url = phone_url  # the phone page's URL, without the pair code
+        self.limits = limits or LiveLimits()
         self.phones: dict[str, Phone] = {}
         self.viewers: set[Viewer] = set()
 
+    # -- access ----------------------------------------------------------------------------
+
+    @property
+    def open_access(self) -> bool:
+        """No access key configured: every viewer sees every phone."""
+        return self.access_key is None
+
+    def key_valid(self, key: str | None) -> bool:
+        if self.access_key is None or not key:
+            return False
+        return secrets.compare_digest(key.encode(), self.access_key.encode())
+
+    def token_phones(self, token: str | None) -> set[str] | None:
+        """The phones a viewer token may see (None: the token is unknown)."""
+        if not token:
+            return None
+        session = self.pairings.by_token(token)
+        return None if session is None else set(session.phones)
+
     # -- viewers ---------------------------------------------------------------------------
 
-    def phones_message(self) -> dict[str, Any]:
-        return {"type": "phones", "phones": [p.summary() for p in self.phones.values()]}
+    def phones_message(self, viewer: Viewer | None = None) -> dict[str, Any]:
+        phones = [
+            p.summary()
+            for p in self.phones.values()
+            if viewer is None or viewer.may_see(p.phone_id)
+        ]
+        return {"type": "phones", "phones": phones}
 
     def _announce(self) -> None:
-        message = self.phones_message()
         for viewer in self.viewers:
-            viewer.post_phones(message)
+            viewer.post_phones(self.phones_message(viewer))
+
+    def _viewer_welcome(self, viewer: Viewer) -> dict[str, Any]:
+        code = viewer.session.code
+        return {
+            "type": "viewer_welcome",
+            "viewer_token": viewer.session.token,
+            "pair_code": code,
+            "phone_url": f"{self.phone_url}?pair={code}" if self.phone_url else "",
+            "access": "all" if viewer.sees_all else "paired",
+        }
 
     async def serve_viewer(self, socket: WebSocket) -> None:
         await socket.accept()
-        viewer = Viewer(socket)
+        token = socket.query_params.get("token")
+        key = socket.query_params.get("key")
+        if key and not self.open_access and not self.key_valid(key):
+            await socket.send_json(
+                {"type": "error", "code": "bad_key", "message": "the access key is not valid"}
+            )
+            await socket.close(CLOSE_FORBIDDEN, "the access key is not valid")
+            return
+        session = self.pairings.session(token)
+        viewer = Viewer(socket, session, sees_all=self.open_access or self.key_valid(key))
         self.viewers.add(viewer)
-        viewer.post_phones(self.phones_message())
+        await socket.send_json(self._viewer_welcome(viewer))
+        viewer.post_phones(self.phones_message(viewer))
         for phone in self.phones.values():
-            if phone.trial and phone.trial.last_pose:
-                viewer.post_pose({**phone.trial.last_pose, "path": []})
+            if phone.trial and phone.trial.last_pose and viewer.may_see(phone.phone_id):
+                viewer.post_pose({**phone.trial.last_pose, "path": [], "series": _empty_series()})
         pump = asyncio.create_task(viewer.pump())
+        limit = RateLimit(self.limits.max_messages_per_s)
         try:
             while True:
                 text = await socket.receive_text()
                 try:
+                    if not limit.allow():
+                        raise ProtocolError("rate_limited", "too many messages; slow down")
                     message = protocol.parse_viewer_message(text)
                 except ProtocolError as error:
                     await socket.send_json(error.to_message())
@@ -190,7 +410,7 @@ class Hub:
                 if isinstance(message, Watch):
                     viewer.watching = set(message.phone_ids)
                 elif isinstance(message, Ping):
-                    await socket.send_json({"type": "pong", "id": message.id})
+                    viewer.post_event({"type": "pong", "id": message.id})
         except WebSocketDisconnect:
             pass
         finally:
@@ -199,6 +419,14 @@ class Hub:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await pump
 
+    def _to_viewers(self, phone: Phone, message: dict[str, Any], *, event: bool) -> None:
+        for viewer in self.viewers:
+            if viewer.wants(phone.phone_id):
+                if event:
+                    viewer.post_event(message)
+                else:
+                    viewer.post_pose(message)
+
     # -- phones ----------------------------------------------------------------------------
 
     async def serve_phone(self, socket: WebSocket) -> None:
@@ -206,16 +434,43 @@ class Hub:
         stage = Stage.AWAITING_HELLO
         phone: Phone | None = None
         errors_in_a_row = 0
+        pair_failures = 0
+        limit = RateLimit(self.limits.max_messages_per_s)
         try:
             while True:
-                text = await socket.receive_text()
                 try:
+                    text = await asyncio.wait_for(
+                        socket.receive_text(), timeout=self.limits.phone_timeout_s
+                    )
+                except TimeoutError:
+                    log.info(
+                        "phone %s sent nothing for %g s",
+                        phone and phone.phone_id,
+                        self.limits.phone_timeout_s,
+                    )
+                    await socket.close(CLOSE_TIMEOUT, "no message within the timeout")
+                    return
+                try:
+                    if not limit.allow():
+                        raise ProtocolError(
+                            "rate_limited",
+                            f"more than {self.limits.max_messages_per_s:g} messages a second; "
+                            "batch samples together",
+                        )
                     message = protocol.parse_phone_message(text)
                     if isinstance(message, Hello):
                         phone = self._hello(message, socket, phone)
                         stage = Stage.READY
-                        await socket.send_json(self._welcome(phone))
+                        paired = self._pair(message, phone)
+                        await socket.send_json(self._welcome(phone, paired=paired))
                         self._announce()
+                        if message.pair is not None and not paired:
+                            pair_failures += 1
+                            raise ProtocolError(
+                                "unknown_pair_code",
+                                f"no viewer shows the code {message.pair}; "
+                                "open the phone link from the viewer again",
+                            )
                     elif isinstance(message, Ping):
                         await socket.send_json({"type": "pong", "id": message.id})
                     elif phone is None or stage is not Stage.READY:
@@ -226,14 +481,22 @@ class Hub:
                     elif isinstance(message, Batch):
                         await self._batch(phone, message)
                     elif isinstance(message, TrialStop):
-                        await socket.send_json(self._stop_trial(phone))
+                        await self._stop_trial(phone)
                         self._announce()
+                    elif isinstance(message, Visibility):
+                        self._visibility(phone, message)
                     errors_in_a_row = 0
                 except ProtocolError as error:
                     errors_in_a_row += 1
                     await socket.send_json(error.to_message())
                     if error.code == "protocol_version":
                         await socket.close(CLOSE_PROTOCOL_VERSION, "unsupported protocol version")
+                        return
+                    if error.code == "server_full":
+                        await socket.close(CLOSE_SERVER_FULL, "too many phones on this server")
+                        return
+                    if pair_failures >= MAX_PAIR_FAILURES:
+                        await socket.close(CLOSE_FORBIDDEN, "too many wrong pair codes")
                         return
                     if errors_in_a_row >= MAX_ERRORS:
                         await socket.close(CLOSE_TOO_MANY_ERRORS, "too many refused messages")
@@ -245,9 +508,21 @@ class Hub:
                 phone.socket = None
                 phone.disconnected_at = time.monotonic()
                 self._announce()
+            if socket.application_state is not WebSocketState.DISCONNECTED:
+                with contextlib.suppress(Exception):
+                    await socket.close()
+
+    def _active_phones(self) -> int:
+        return sum(1 for p in self.phones.values() if p.socket is not None or p.trial is not None)
 
     def _hello(self, message: Hello, socket: WebSocket, current: Phone | None) -> Phone:
         phone = self.phones.get(message.device_id)
+        joining = phone is None or (phone.socket is None and phone.trial is None)
+        if joining and self._active_phones() >= self.limits.max_phones:
+            raise ProtocolError(
+                "server_full",
+                f"this server already serves {self.limits.max_phones} phones; try later",
+            )
         if phone is None:
             phone = Phone(phone_id=message.device_id)
             self.phones[phone.phone_id] = phone
@@ -259,7 +534,22 @@ class Hub:
         phone.disconnected_at = None
         return phone
 
-    def _welcome(self, phone: Phone) -> dict[str, Any]:
+    def _pair(self, message: Hello, phone: Phone) -> bool:
+        if message.pair is None:
+            return self.pairings.paired(phone.phone_id)
+        return self.pairings.join(message.pair, phone.phone_id) is not None
+
+    def _current_calibration(self, phone_id: str) -> dict[str, Any] | None:
+        if not hasattr(self.archive, "current_calibration"):  # TEMPORARY until the archive has it
+            return None
+        try:
+            current: dict[str, Any] | None = self.archive.current_calibration(phone_id)
+        except ArchiveError as error:
+            log.warning("calibration of %s not read: %s", phone_id, error)
+            return None
+        return current
+
+    def _welcome(self, phone: Phone, *, paired: bool) -> dict[str, Any]:
         trial = phone.trial
         return {
             "type": "welcome",
@@ -274,7 +564,36 @@ class Hub:
                 if trial
                 else None
             ),
+            "calibration": self._current_calibration(phone.phone_id),
+            "paired": paired,
         }
+
+    def _calibration_for(
+        self, phone: Phone, message: TrialStart
+    ) -> tuple[str | None, AccelerometerCalibration | None]:
+        if message.kind == "calibration" or message.calibration_id == "none":
+            return None, None  # a calibration is fitted to raw readings
+        if not hasattr(self.archive, "current_calibration"):  # TEMPORARY until the archive has it
+            return None, None
+        try:
+            if message.calibration_id is None:
+                summary = self.archive.current_calibration(phone.phone_id)
+            else:
+                summary = self.archive.calibration(message.calibration_id)
+        except ArchiveError as error:
+            raise ProtocolError(
+                "unknown_calibration", f"no calibration {message.calibration_id!r}: {error}"
+            ) from None
+        if summary is None:
+            return None, None
+        try:
+            model = AccelerometerCalibration.from_json(summary["model"])
+        except (KeyError, ValueError, TypeError):
+            raise ProtocolError(
+                "unknown_calibration",
+                f"calibration {summary.get('calibration_id')!r} cannot be read; calibrate again",
+            ) from None
+        return str(summary["calibration_id"]), model
 
     def _start_trial(self, phone: Phone, message: TrialStart) -> dict[str, Any]:
         name = message.tracker or self.default_tracker
@@ -282,8 +601,10 @@ class Hub:
             raise ProtocolError(
                 "unknown_tracker", f"no tracker {name!r}; known: {', '.join(trackers.names())}"
             )
+        calibration_id, calibration = self._calibration_for(phone, message)
         if phone.trial is not None:
             self._close_trial(phone, status="complete")
+        truth = message.truth.model_dump() if message.truth is not None else None
         try:
             writer = self.archive.create(
                 phone_id=phone.phone_id,
@@ -292,11 +613,25 @@ class Hub:
                 name=message.name,
                 kind=message.kind,
                 tracker=name,
+                tracker_version=trackers.version(name),
+                truth=truth,
+                calibration_id=calibration_id,
+                hidden_intervals=[],
             )
         except ArchiveError as error:
             raise ProtocolError("storage", str(error)) from None
+        tracker = trackers.create(
+            name,
+            gain=None if calibration is None else calibration.gain,
+            bias=None if calibration is None else calibration.bias,
+        )
         phone.trial = Trial(
-            writer=writer, tracker=trackers.create(name), tracker_name=name, kind=message.kind
+            writer=writer,
+            tracker=tracker,
+            tracker_name=name,
+            kind=message.kind,
+            truth=truth,
+            calibration_id=calibration_id,
         )
         phone.sample_times.clear()
         log.info("trial %s started by %s (%s)", writer.trial_id, phone.phone_id, name)
@@ -305,37 +640,130 @@ class Hub:
             "trial_id": writer.trial_id,
             "tracker": name,
             "kind": message.kind,
+            "calibration_id": calibration_id,
         }
+
+    def _visibility(self, phone: Phone, message: Visibility) -> None:
+        trial = phone.trial
+        if trial is None:
+            return
+        intervals = trial.hidden_intervals
+        if message.hidden:
+            if not intervals or intervals[-1][1] is not None:
+                intervals.append([message.t, None])
+        elif intervals and intervals[-1][1] is None:
+            intervals[-1][1] = message.t
+        try:
+            trial.writer.update_meta(hidden_intervals=intervals, was_hidden=True)
+        except ArchiveError as error:
+            raise ProtocolError("storage", str(error)) from None
+
+    def _result(self, trial: Trial) -> dict[str, Any]:
+        """The finished trial as the phone shows it: distance, displacement, error."""
+        built = trial.builder.build()
+        poses = trial.start_frame.poses(built.poses) if len(built.poses) else built.poses
+        if len(poses):
+            steps = np.linalg.norm(np.diff(poses.position, axis=0), axis=1)
+            distance = float(np.sum(steps))
+            displacement = poses.position[-1] - poses.position[0]
+            duration = float(poses.t[-1] - poses.t[0])
+        else:
+            distance, displacement, duration = 0.0, np.zeros(3), 0.0
+        error: float | None = None
+        if trial.truth is not None:
+            moved = float(np.linalg.norm(displacement))
+            expected = (
+                trial.truth["distance_m"]
+                if trial.truth["kind"] == "distance"
+                else 2.0 * trial.truth["radius_m"]
+            )
+            error = abs(moved - expected)
+        return {
+            "tracker": trial.tracker_name,
+            "distance_m": round(distance, 5),
+            "displacement_m": _round_list(displacement, 5),
+            "duration_s": round(duration, 3),
+            "measurements": trial.measurements,
+            "truth": trial.truth,
+            "error_m": None if error is None else round(error, 5),
+        }
+
+    def _fit_calibration(
+        self, phone: Phone, trial: Trial
+    ) -> tuple[dict[str, Any] | None, str | None]:
+        try:
+            recording = self.archive.recording(trial.trial_id)
+        except ArchiveError as error:
+            return None, f"the calibration recording cannot be read: {error}"
+        samples = recording.samples
+        if len(samples) < 2:
+            return None, "no samples were recorded; hold each pose still until it is done"
+        try:
+            fitted = calibrate(samples.t, samples.accelerometer, samples.gyroscope, method="auto")
+        except CalibrationError as error:
+            return None, str(error)
+        summary = calibration_summary(fitted, device_id=phone.phone_id, created_ms=int(_now_ms()))
+        summary["trial_id"] = trial.trial_id
+        try:
+            summary["calibration_id"] = self.archive.save_calibration(phone.phone_id, summary)
+        except ArchiveError as error:
+            return None, f"the calibration could not be stored: {error}"
+        return summary, None
 
     def _close_trial(self, phone: Phone, *, status: str) -> dict[str, Any]:
         trial = phone.trial
         assert trial is not None
         phone.trial = None
+        try:
+            final_update = trial.tracker.finish()
+        except Exception:  # a tracker bug must not lose the trial; the data is stored
+            log.exception("tracker %s failed to finish %s", trial.tracker_name, trial.trial_id)
+            final_update = Update(poses=Poses.empty())
+        self._forward_update(phone, trial, final_update)
         meta = trial.writer.meta
         first, last = meta.get("first_t"), meta.get("last_t")
         duration = (last - first) if first is not None and last is not None else 0.0
-        final = trial.last_pose["p"] if trial.last_pose else [0.0, 0.0, 0.0]
-        try:
-            trial.writer.close(
-                status=status,
-                duration_s=duration,
-                final_position_m=final,
-                orientation_source=trial.tracker.orientation_source,
-            )
-        except ArchiveError as error:
-            log.error("trial %s: %s", trial.trial_id, error)
-        log.info("trial %s %s: %d samples", trial.trial_id, status, trial.samples)
-        return {
+        stopped: dict[str, Any] = {
             "type": "trial_stopped",
             "trial_id": trial.trial_id,
             "samples": trial.samples,
             "duration_s": duration,
+            "kind": trial.kind,
         }
+        fields: dict[str, Any] = {}
+        if trial.kind == "calibration":
+            calibration, problem = self._fit_calibration(phone, trial)
+            stopped["calibration"] = calibration
+            stopped["calibration_error"] = problem
+            fields["calibration_result_id"] = calibration and calibration["calibration_id"]
+            fields["calibration_error"] = problem
+        else:
+            result = self._result(trial)
+            stopped["result"] = result
+            fields["result"] = {k: v for k, v in result.items() if k != "measurements"}
+            fields["measurements"] = trial.measurements
+        try:
+            trial.writer.close(
+                status=status,
+                duration_s=duration,
+                final_position_m=trial.last_pose["p"] if trial.last_pose else [0.0, 0.0, 0.0],
+                orientation_source=trial.tracker.orientation_source,
+                **fields,
+            )
+        except ArchiveError as error:
+            log.error("trial %s: %s", trial.trial_id, error)
+        log.info("trial %s %s: %d samples", trial.trial_id, status, trial.samples)
+        return stopped
 
-    def _stop_trial(self, phone: Phone) -> dict[str, Any]:
+    async def _stop_trial(self, phone: Phone) -> None:
         if phone.trial is None:
             raise ProtocolError("not_ready", "no trial is open")
-        return self._close_trial(phone, status="complete")
+        await self._send_phone(phone, self._close_trial(phone, status="complete"))
+
+    async def _send_phone(self, phone: Phone, message: dict[str, Any]) -> None:
+        if phone.socket is not None:
+            with contextlib.suppress(Exception):
+                await phone.socket.send_json(message)
 
     async def _batch(self, phone: Phone, batch: Batch) -> None:
         trial = phone.trial
@@ -378,47 +806,169 @@ class Hub:
             # Viewers' phone lists carry the sample count and rate: refresh them now and then.
             phone.announced_ms = received
             self._announce()
-        pose = self._track(phone, trial, batch, received)
-        if pose is not None:
-            await socket.send_json(pose)
-            for viewer in self.viewers:
-                if viewer.wants(phone.phone_id):
-                    viewer.post_pose(pose)
-
-    def _track(
-        self, phone: Phone, trial: Trial, batch: Batch, received: float
-    ) -> dict[str, Any] | None:
+        samples = samples_from_batch(batch)
         try:
-            update = trial.tracker.update(samples_from_batch(batch))
+            update = trial.tracker.update(samples)
         except Exception:  # a tracker bug must not lose the stream; the data is already stored
             log.exception("tracker %s failed on trial %s", trial.tracker_name, trial.trial_id)
-            return None
-        poses = trial.start_frame.poses(update.poses)
+            return
+        trial.times.append(samples.t)
+        pose = self._pose(phone, trial, batch.seq, samples, update.poses, received)
+        if pose is not None:
+            await socket.send_json(pose)
+            self._to_viewers(phone, pose, event=False)
+        for message in self._forward_update(phone, trial, update, poses_done=True):
+            await socket.send_json(message)
+
+    def _forward_update(
+        self, phone: Phone, trial: Trial, update: Update, *, poses_done: bool = False
+    ) -> list[dict[str, Any]]:
+        """Record an update; post its corrections and measurements to viewers; return them."""
+        if not poses_done and len(update.poses):  # finish() gives no poses; kept for safety
+            trial.times.append(update.poses.t)
+        trial.builder.add(update)
+        out: list[dict[str, Any]] = []
+        if not trial.start_frame.ready:
+            return out
+        times = trial.all_times() if (update.corrections or update.segments) else np.zeros(0)
+        for correction in update.corrections:
+            out.append(self._correction_message(phone, trial, correction, times))
+        for segment in update.segments:
+            message = self._measurement_message(phone, trial, segment, times)
+            trial.measurements.append({k: v for k, v in message.items() if k != "phone_id"})
+            out.append(message)
+        for message in out:
+            self._to_viewers(phone, message, event=True)
+        return out
+
+    def _correction_message(
+        self, phone: Phone, trial: Trial, correction: Correction, times: np.ndarray
+    ) -> dict[str, Any]:
+        stop = correction.start + correction.position.shape[0]
+        t = times[correction.start : stop]
+        position = trial.start_frame.position(correction.position)
+        return {
+            "type": "correction",
+            "phone_id": phone.phone_id,
+            "trial_id": trial.trial_id,
+            "tracker": trial.tracker_name,
+            "from_t": round(float(t[0]), 4) if len(t) else None,
+            "path": [
+                [round(float(ti), 4), *_round_list(p, 5)] for ti, p in zip(t, position, strict=True)
+            ],
+        }
+
+    def _measurement_message(
+        self, phone: Phone, trial: Trial, segment: Segment, times: np.ndarray
+    ) -> dict[str, Any]:
+        frame = trial.start_frame
+        displacement = frame.vector(segment.displacement)
+        distance = float(np.linalg.norm(displacement))
+        covariance = frame.covariance(segment.displacement_sigma)
+        if np.all(np.isfinite(covariance)):
+            direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
+            distance_sigma: float | None = float(
+                np.sqrt(max(float(direction @ covariance @ direction), 0.0))
+            )
+            axes_sigma: list[float] | None = _round_list(
+                np.sqrt(np.clip(np.diag(covariance), 0.0, None)), 5
+            )
+        else:
+            distance_sigma, axes_sigma = None, None
+        return {
+            "type": "measurement",
+            "phone_id": phone.phone_id,
+            "trial_id": trial.trial_id,
+            "index": len(trial.measurements),
+            "t_start": round(float(times[segment.start]), 4),
+            "t_end": round(float(times[segment.stop - 1]), 4),
+            "distance_m": round(distance, 5),
+            "distance_sigma_m": None if distance_sigma is None else round(distance_sigma, 5),
+            "displacement_m": _round_list(displacement, 5),
+            "displacement_sigma_m": axes_sigma,
+            "path_length_m": round(float(segment.path_length), 5),
+        }
+
+    def _pose(
+        self,
+        phone: Phone,
+        trial: Trial,
+        seq: int,
+        samples: Samples,
+        world: Poses,
+        received: float,
+    ) -> dict[str, Any] | None:
+        poses = trial.start_frame.poses(world)
         if not len(poses):
             return None
+        # Gravity-free acceleration in the start frame, for the plots (raw readings).
+        force = quat.rotate(poses.orientation, samples.accelerometer[: len(poses)])
+        force[:, 2] -= GRAVITY
         pose = {
             "type": "pose",
             "phone_id": phone.phone_id,
             "trial_id": trial.trial_id,
             "tracker": trial.tracker_name,
-            "seq": batch.seq,
+            "seq": seq,
             "t": float(poses.t[-1]),
-            "q": [round(float(v), 6) for v in poses.orientation[-1]],
-            "p": [round(float(v), 5) for v in poses.position[-1]],
-            "v": [round(float(v), 5) for v in poses.velocity[-1]],
+            "q": _round_list(poses.orientation[-1], 6),
+            "p": _round_list(poses.position[-1], 5),
+            "v": _round_list(poses.velocity[-1], 5),
             "rest": bool(poses.rest[-1]),
             "path": [
-                [round(float(t), 4), *(round(float(v), 5) for v in p)]
+                [round(float(t), 4), *_round_list(p, 5)]
                 for t, p in zip(poses.t, poses.position, strict=True)
             ],
+            "series": {
+                "t": _round_list(poses.t, 4),
+                "a": [_round_list(a, 4) for a in samples.accelerometer[: len(poses)]],
+                "a_world": [_round_list(a, 4) for a in force],
+                "w": [
+                    [round(float(v), 4) if np.isfinite(v) else None for v in w]
+                    for w in samples.gyroscope[: len(poses)]
+                ],
+                "v": [_round_list(v, 5) for v in poses.velocity],
+                "rest": [bool(r) for r in poses.rest],
+            },
             "rate_hz": round(phone.rate_hz, 2),
             "server_ms": received,
         }
         trial.last_pose = pose
         return pose
 
+    # -- housekeeping ----------------------------------------------------------------------
+
+    def reap(self) -> None:
+        """Close trials whose phone has been gone past the resume window; forget idle phones."""
+        now = time.monotonic()
+        changed = False
+        for phone_id, phone in list(self.phones.items()):
+            if phone.socket is not None or phone.disconnected_at is None:
+                continue
+            if now - phone.disconnected_at < self.limits.resume_window_s:
+                continue
+            if phone.trial is not None:
+                log.info("phone %s gone; closing trial %s", phone_id, phone.trial.trial_id)
+                self._close_trial(phone, status="complete")
+            del self.phones[phone_id]
+            changed = True
+        if changed:
+            self._announce()
+
+    async def run_reaper(self) -> None:
+        while True:
+            await asyncio.sleep(REAP_INTERVAL_S)
+            try:
+                self.reap()
+            except Exception:
+                log.exception("reaper failed")
+
     def close_all(self, *, status: str = "interrupted") -> None:
         """Server shutdown: close every open trial, keeping what was stored."""
         for phone in self.phones.values():
             if phone.trial is not None:
                 self._close_trial(phone, status=status)
+
+
+def _empty_series() -> dict[str, list[Any]]:
+    return {"t": [], "a": [], "a_world": [], "w": [], "v": [], "rest": []}

@@ -123,12 +123,37 @@ class Sample(_Message):
         return value
 
 
+PairCode = Annotated[str, Field(pattern=r"^[A-HJ-NP-Z2-9]{6}$")]
+MAX_TRUTH_LENGTH = 1000.0  # m; a hand-held move is metres, not kilometres
+
+
 class Hello(_Message):
     type: Literal["hello"]
     protocol: int
     device_id: Identifier = Field(description="kept by the phone across reloads")
     user_agent: Annotated[str, Field(max_length=500)] = ""
     label: Name = ""
+    pair: PairCode | None = Field(default=None, description="a viewer's pair code")
+    trial_id: Identifier | None = Field(
+        default=None, description="the trial this phone still holds open (resumed if it can be)"
+    )
+
+
+class DistanceTruth(_Message):
+    """The phone was moved this far, in a straight line, from rest to rest."""
+
+    kind: Literal["distance"]
+    distance_m: float = Field(gt=0.0, le=MAX_TRUTH_LENGTH, description="m")
+
+
+class SemicircleTruth(_Message):
+    """The thesis's experiment: half a circle of this radius, rest to rest."""
+
+    kind: Literal["semicircle"]
+    radius_m: float = Field(gt=0.0, le=MAX_TRUTH_LENGTH, description="m")
+
+
+Truth = Annotated[DistanceTruth | SemicircleTruth, Field(discriminator="kind")]
 
 
 class TrialStart(_Message):
@@ -136,6 +161,10 @@ class TrialStart(_Message):
     name: Name = ""
     kind: Literal["trial", "calibration", "measure"] = "trial"
     tracker: Identifier | None = None
+    truth: Truth | None = Field(default=None, description="ground truth the user states")
+    calibration_id: Identifier | None = Field(
+        default=None, description='null: the device\'s current calibration; "none": no calibration'
+    )
 
 
 class Batch(_Message):
@@ -161,7 +190,23 @@ class Ping(_Message):
     id: int = 0
 
 
-PhoneMessage = Annotated[Hello | TrialStart | Batch | TrialStop | Ping, Field(discriminator="type")]
+class Visibility(_Message):
+    """The page was hidden or shown (events may pause while hidden): marked on the trial."""
+
+    type: Literal["visibility"]
+    hidden: bool
+    t: float = Field(description="s, the same clock as sample times")
+
+    @field_validator("t")
+    @classmethod
+    def _time(cls, value: float) -> float:
+        if not math.isfinite(value) or value < 0.0 or value > MAX_TIME:
+            raise ValueError("t must be a finite time in seconds, 0 <= t <= 1e9")
+        return value
+
+
+PhoneMessageTypes = Hello | TrialStart | Batch | TrialStop | Ping | Visibility
+PhoneMessage = Annotated[PhoneMessageTypes, Field(discriminator="type")]
 
 
 class Watch(_Message):
@@ -173,12 +218,10 @@ class Watch(_Message):
 
 ViewerMessage = Annotated[Watch | Ping, Field(discriminator="type")]
 
-_phone_adapter: TypeAdapter[Hello | TrialStart | Batch | TrialStop | Ping] = TypeAdapter(
-    PhoneMessage
-)
+_phone_adapter: TypeAdapter[PhoneMessageTypes] = TypeAdapter(PhoneMessage)
 _viewer_adapter: TypeAdapter[Watch | Ping] = TypeAdapter(ViewerMessage)
 
-PHONE_TYPES = ("hello", "trial_start", "batch", "trial_stop", "ping")
+PHONE_TYPES = ("hello", "trial_start", "batch", "trial_stop", "ping", "visibility")
 VIEWER_TYPES = ("watch", "ping")
 
 
@@ -213,7 +256,7 @@ def _seq_of(data: dict[str, Any]) -> int | None:
     return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
 
 
-def parse_phone_message(text: str | bytes) -> Hello | TrialStart | Batch | TrialStop | Ping:
+def parse_phone_message(text: str | bytes) -> PhoneMessageTypes:
     data = _decode(text, PHONE_TYPES)
     if data["type"] == "hello" and data.get("protocol") != PROTOCOL_VERSION:
         raise ProtocolError(
