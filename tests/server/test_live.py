@@ -13,7 +13,7 @@ from starlette.testclient import WebSocketTestSession
 from phonepose.app import create_app
 from phonepose.archive import Archive
 from phonepose.core.samples import Recording
-from phonepose.core.simulate import simulate
+from phonepose.core.simulate import simulate, simulate_calibration
 from phonepose.live import Hub, LiveLimits
 from phonepose.replay import replay
 from phonepose.settings import Settings
@@ -401,3 +401,86 @@ def test_silent_phone_is_timed_out_and_its_trial_closed_later(tmp_path: Path) ->
     hub.reap()
     assert "silent" not in hub.phones
     assert Archive(tmp_path / "recordings").meta(trial_id)["status"] == "complete"
+
+
+# -- calibration and resumption ------------------------------------------------------------------
+
+
+def test_calibration_trial_fits_stores_and_is_used(client: TestClient, tmp_path: Path) -> None:
+    recording = simulate_calibration("six-face", seed=4)
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-cal"})
+        assert _receive_until(phone, "welcome")["calibration"] is None
+        phone.send_json({"type": "trial_start", "kind": "calibration"})
+        _receive_until(phone, "trial_started")
+        for batch in _wire_batches(recording, size=60):
+            phone.send_json(batch)
+            _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        stopped = _receive_until(phone, "trial_stopped")
+    calibration = stopped["calibration"]
+    assert stopped["calibration_error"] is None and calibration["method"] == "six-face"
+    truth = recording.metadata["errors"]
+    assert calibration["bias"] == pytest.approx(truth["accelerometer_bias"], abs=0.02)
+    assert len(calibration["poses"]) >= 6 and calibration["verdict"] in ("good", "fair")
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-cal"})
+        welcome = _receive_until(phone, "welcome")
+        assert welcome["calibration"]["calibration_id"] == calibration["calibration_id"]
+        phone.send_json({"type": "trial_start"})
+        started = _receive_until(phone, "trial_started")
+        assert started["calibration_id"] == calibration["calibration_id"]
+        phone.send_json({"type": "trial_start", "calibration_id": "none"})
+        assert _receive_until(phone, "trial_started")["calibration_id"] is None
+        phone.send_json({"type": "trial_start", "calibration_id": "cal-nope"})
+        assert _receive_until(phone, "error")["code"] == "unknown_calibration"
+    meta = Archive(tmp_path / "recordings").meta(started["trial_id"])
+    assert meta["calibration_id"] == calibration["calibration_id"]
+
+
+def test_calibration_trial_without_poses_says_what_is_missing(client: TestClient) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-cal-2"})
+        _receive_until(phone, "welcome")
+        phone.send_json({"type": "trial_start", "kind": "calibration"})
+        _receive_until(phone, "trial_started")
+        phone.send_json(_batch(0, 0, count=30))
+        _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        stopped = _receive_until(phone, "trial_stopped")
+    assert stopped["calibration"] is None
+    assert "pose" in stopped["calibration_error"]
+
+
+def test_trial_resumes_after_a_server_restart(tmp_path: Path) -> None:
+    recording = simulate("line_30cm", seed=2)
+    batches = _wire_batches(recording)
+    half = len(batches) // 2
+    settings = Settings(
+        recordings=tmp_path / "recordings",
+        state_dir=tmp_path / "state",
+        web_dist=tmp_path / "no-web",
+        https=False,
+    )
+    with TestClient(create_app(settings)) as first, first.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "phone-restart")
+        for batch in batches[:half]:
+            phone.send_json(batch)
+            _receive_until(phone, "ack")
+    assert Archive(tmp_path / "recordings").meta(trial_id)["status"] == "interrupted"
+    with TestClient(create_app(settings)) as second, second.websocket_connect("/ws/phone") as phone:
+        phone.send_json(
+            {"type": "hello", "protocol": 1, "device_id": "phone-restart", "trial_id": trial_id}
+        )
+        welcome = _receive_until(phone, "welcome")
+        assert welcome["trial"] == {"trial_id": trial_id, "next_seq": half, "kind": "trial"}
+        for batch in batches[half:]:
+            phone.send_json(batch)
+            _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        result = _receive_until(phone, "trial_stopped")["result"]
+    meta = Archive(tmp_path / "recordings").meta(trial_id)
+    assert meta["status"] == "complete" and meta["samples"] == len(recording.samples)
+    expected = replay(recording, "smoother")
+    assert result["distance_m"] == pytest.approx(expected.summary()["path_length_m"], abs=1e-3)
+    assert len(result["measurements"]) == len(expected.segments)

@@ -31,7 +31,7 @@ import numpy as np
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from phonepose import protocol
-from phonepose.archive import Archive, ArchiveError
+from phonepose.archive import Archive, ArchiveError, TrialWriter
 from phonepose.core import quaternion as quat
 from phonepose.core import trackers
 from phonepose.core.calibration import (
@@ -141,7 +141,7 @@ class RateLimit:
 
 @dataclass
 class Trial:
-    writer: Any  # archive.TrialWriter
+    writer: TrialWriter
     tracker: Tracker
     tracker_name: str
     kind: str
@@ -532,7 +532,68 @@ class Hub:
         phone.label = message.label
         phone.socket = socket
         phone.disconnected_at = None
+        if phone.trial is None and message.trial_id is not None:
+            self._resume(phone, message.trial_id)
         return phone
+
+    def _resume(self, phone: Phone, trial_id: str) -> None:
+        """After a server restart: continue the phone's interrupted trial where it stopped.
+
+        The tracker is brought to the same state by replaying the stored samples, so the
+        trial's poses, corrections and measurements go on as if nothing had happened.
+        """
+        try:
+            meta = self.archive.resumable_trial(phone.phone_id)
+            if meta is None or meta["trial_id"] != trial_id:
+                return
+            writer = self.archive.reopen(trial_id)
+            recording = self.archive.recording(trial_id)
+            calibration = self._stored_calibration(meta.get("calibration_id"))
+        except ArchiveError as error:
+            log.warning("trial %s of %s not resumed: %s", trial_id, phone.phone_id, error)
+            return
+        name = str(meta.get("tracker") or self.default_tracker)
+        if name not in trackers.names():
+            name = self.default_tracker
+        tracker = trackers.create(
+            name,
+            gain=None if calibration is None else calibration.gain,
+            bias=None if calibration is None else calibration.bias,
+        )
+        truth = meta.get("truth")
+        trial = Trial(
+            writer=writer,
+            tracker=tracker,
+            tracker_name=name,
+            kind=str(meta.get("kind") or "trial"),
+            truth=truth if isinstance(truth, dict) else None,
+            calibration_id=meta.get("calibration_id"),
+            hidden_intervals=list(meta.get("hidden_intervals") or []),
+            next_seq=writer.next_seq,
+            samples=writer.samples,
+            last_t=writer.last_t,
+        )
+        samples = recording.samples
+        if len(samples):
+            try:
+                update = tracker.update(samples)
+            except Exception:
+                log.exception("tracker %s failed replaying %s", name, trial_id)
+                update = Update(poses=Poses.empty())
+            trial.times.append(samples.t)
+            trial.start_frame.poses(update.poses)
+            self._forward_update(phone, trial, update, poses_done=True)
+        phone.trial = trial
+        log.info("trial %s resumed by %s at batch %d", trial_id, phone.phone_id, trial.next_seq)
+
+    def _stored_calibration(self, calibration_id: Any) -> AccelerometerCalibration | None:
+        if not isinstance(calibration_id, str):
+            return None
+        summary = self.archive.calibration(calibration_id)
+        try:
+            return AccelerometerCalibration.from_json(summary["model"])
+        except (KeyError, ValueError, TypeError):
+            return None
 
     def _pair(self, message: Hello, phone: Phone) -> bool:
         if message.pair is None:
@@ -540,8 +601,6 @@ class Hub:
         return self.pairings.join(message.pair, phone.phone_id) is not None
 
     def _current_calibration(self, phone_id: str) -> dict[str, Any] | None:
-        if not hasattr(self.archive, "current_calibration"):  # TEMPORARY until the archive has it
-            return None
         try:
             current: dict[str, Any] | None = self.archive.current_calibration(phone_id)
         except ArchiveError as error:
@@ -573,8 +632,6 @@ class Hub:
     ) -> tuple[str | None, AccelerometerCalibration | None]:
         if message.kind == "calibration" or message.calibration_id == "none":
             return None, None  # a calibration is fitted to raw readings
-        if not hasattr(self.archive, "current_calibration"):  # TEMPORARY until the archive has it
-            return None, None
         try:
             if message.calibration_id is None:
                 summary = self.archive.current_calibration(phone.phone_id)
