@@ -32,7 +32,8 @@ class CertificatePaths:
     key: Path
 
 
-def _write_private(path: Path, data: bytes) -> None:
+def write_private(path: Path, data: bytes) -> None:
+    """Write a secret: created 0600, and made 0600 if it existed with other permissions."""
     descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(descriptor, "wb") as handle:
         handle.write(data)
@@ -112,7 +113,7 @@ def ensure_certificate(folder: Path, hosts: list[str]) -> CertificatePaths:
             )
             .sign(ca_key, hashes.SHA256())
         )
-        _write_private(ca_key_path, _key_bytes(ca_key))
+        write_private(ca_key_path, _key_bytes(ca_key))
         paths.ca.write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
 
     wanted = set(hosts)
@@ -138,7 +139,7 @@ def ensure_certificate(folder: Path, hosts: list[str]) -> CertificatePaths:
         )
         .sign(ca_key, hashes.SHA256())
     )
-    _write_private(paths.key, _key_bytes(key))
+    write_private(paths.key, _key_bytes(key))
     paths.certificate.write_bytes(
         certificate.public_bytes(serialization.Encoding.PEM)
         + ca_cert.public_bytes(serialization.Encoding.PEM)
