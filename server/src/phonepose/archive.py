@@ -718,6 +718,27 @@ class Archive:
                 _write_atomically(folder / META, data)
         return data
 
+    def update_meta(self, trial_id: str, **fields: Any) -> dict[str, Any]:
+        """Change metadata fields of any trial (name, tags, calibration_id…), atomically."""
+        for key in ("trial_id", "format_version", "status"):
+            if key in fields:
+                raise ValueError(f"{key} cannot be changed this way")
+        with self._lock:
+            writer = self._writers.get(trial_id)
+            if writer is not None:
+                writer.update_meta(**fields)
+                return dict(writer.meta)
+            meta = self.meta(trial_id)
+            meta.update(fields)
+            try:
+                _write_atomically(self.folder(trial_id) / META, meta)
+            except OSError as error:
+                raise ArchiveError(
+                    _storage_message("could not write the trial metadata", error)
+                ) from error
+        self._index_put(meta)
+        return meta
+
     def trials(self) -> list[dict[str, Any]]:
         """Every trial's metadata, newest first."""
         found, _ = self.search(Query(limit=1_000_000))

@@ -2,9 +2,10 @@
 trial (``<trial>/results/<tracker>@<version>.json``) and served from there afterwards.
 
 A run replays the trial's samples through :func:`phonepose.replay.replay` with the trial's
-calibration (``meta.calibration_id`` → the stored CalibrationSummary's gain and bias; none when
-the id is null, ``"none"`` or unknown). A stored run is used again while the tracker version,
-the calibration and the number of samples are the same; otherwise it is computed again.
+calibration (``meta.calibration_id`` → the stored CalibrationSummary's ``model``, else its gain
+and bias; none when the id is null, ``"none"`` or unknown). A stored run is used again while
+the tracker version, the calibration and the number of samples are the same; otherwise it is
+computed again.
 
 Figures, all in the start frame (origin at the first sample, z up):
 
@@ -54,10 +55,16 @@ def _calibration_of(archive: Archive, meta: dict[str, Any]) -> tuple[str | None,
         summary = archive.calibration(calibration_id)
     except CalibrationNotFound:
         return None, None
-    calibration = AccelerometerCalibration(
-        gain=np.asarray(summary["gain"], dtype=np.float64).reshape(3, 3),
-        bias=np.asarray(summary["bias"], dtype=np.float64).reshape(3),
-    )
+    try:
+        if isinstance(summary.get("model"), dict):  # full precision, as the live tracker used
+            calibration = AccelerometerCalibration.from_json(summary["model"])
+        else:
+            calibration = AccelerometerCalibration(
+                gain=np.asarray(summary["gain"], dtype=np.float64).reshape(3, 3),
+                bias=np.asarray(summary["bias"], dtype=np.float64).reshape(3),
+            )
+    except (KeyError, ValueError, TypeError) as error:
+        raise RunError(f"calibration {calibration_id} cannot be read: {error}") from None
     return calibration_id, calibration
 
 
