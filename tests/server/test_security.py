@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import stat
 from html.parser import HTMLParser
 from pathlib import Path
@@ -328,6 +329,53 @@ def test_require_access_is_open_without_a_configured_key(tmp_path: Path) -> None
     client = _guarded_app(tmp_path)
     client.app.state.settings = Settings(state_dir=tmp_path)  # type: ignore[attr-defined]
     assert client.get("/trials/b").json()["everything"] is True
+
+
+def test_a_loopback_server_without_a_key_stays_open_and_quiet(tmp_path: Path) -> None:
+    settings = Settings(state_dir=tmp_path, http_host="127.0.0.1", https_host="127.0.0.1")
+    prepared, configured = security.prepare_access(settings)
+    assert prepared.access_key is None and not configured
+    assert security.exposure_warning(prepared, configured) is None
+    assert not security.access_key_path(settings).exists()
+
+
+def test_a_reachable_server_gets_a_key_and_a_warning_saying_what_is_exposed(
+    tmp_path: Path,
+) -> None:
+    settings = Settings(state_dir=tmp_path, http_host="0.0.0.0", https_host="0.0.0.0")
+    prepared, configured = security.prepare_access(settings)
+    assert prepared.access_key is not None and not configured
+    warning = security.exposure_warning(prepared, configured)
+    assert warning is not None
+    text = " ".join(warning.split())
+    assert "HTTP 0.0.0.0:8000 and HTTPS 0.0.0.0:8443" in text
+    assert "live pose" in text and "recording" in text and "PHONEPOSE_ACCESS_KEY" in text
+    assert str(security.access_key_path(settings)) in text
+    assert "not encrypted" in text  # plain HTTP on the LAN
+    assert prepared.access_key not in text  # the key itself is only in the URL line
+
+
+def test_a_configured_key_silences_the_warning(tmp_path: Path) -> None:
+    settings = Settings(state_dir=tmp_path, https_host="0.0.0.0", access_key=KEY)
+    prepared, configured = security.prepare_access(settings)
+    assert configured and prepared.access_key == KEY
+    assert security.exposure_warning(prepared, configured) is None
+    assert not security.access_key_path(settings).exists()
+
+
+def test_keys_and_tokens_are_redacted_from_access_logs() -> None:
+    record = logging.LogRecord(
+        "uvicorn.access",
+        logging.INFO,
+        __file__,
+        1,
+        '%s - "%s %s HTTP/%s" %d',
+        ("127.0.0.1:5", "GET", f"/api/trials?key={KEY}&q=x&token=T9", "1.1", 200),
+        None,
+    )
+    assert security.RedactSecrets().filter(record)
+    message = record.getMessage()
+    assert KEY not in message and "T9" not in message and "q=x" in message
 
 
 # -- TLS -----------------------------------------------------------------------------------

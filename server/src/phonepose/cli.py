@@ -81,8 +81,10 @@ def serve(settings: Settings) -> int:
 
     from phonepose.app import create_app
     from phonepose.netinfo import lan_addresses, terminal_qr
+    from phonepose.security import exposure_warning, prepare_access, redact_secrets
     from phonepose.tls import ensure_certificate
 
+    settings, key_configured = prepare_access(settings)
     lan = lan_addresses()
     certificate = None
     if settings.https:
@@ -104,6 +106,7 @@ def serve(settings: Settings) -> int:
                 port=settings.http_port,
                 log_level=settings.log_level,
                 ws="websockets-sansio",
+                ws_max_size=settings.max_message_bytes,
             )
         )
     ]
@@ -116,6 +119,7 @@ def serve(settings: Settings) -> int:
                     port=settings.https_port,
                     log_level=settings.log_level,
                     ws="websockets-sansio",
+                    ws_max_size=settings.max_message_bytes,
                     lifespan="off",
                     ssl_certfile=str(certificate.certificate),
                     ssl_keyfile=str(certificate.key),
@@ -123,11 +127,17 @@ def serve(settings: Settings) -> int:
             )
         )
 
+    redact_secrets()  # the access log shows paths without ?key= / ?token= values
     laptop, phone = _urls(settings, lan)
     lines = [
         "",
         "phonepose is running.",
-        f"  Laptop viewer:  {laptop}",
+        f"  Laptop viewer:  {laptop}"
+        + (
+            f"?key={settings.access_key}  (the key shows every phone)"
+            if settings.access_key
+            else ""
+        ),
         f"  Phone on this machine: {laptop}phone/",
     ]
     if phone:
@@ -142,6 +152,9 @@ def serve(settings: Settings) -> int:
         lines += ["  HTTPS is off: phones on the LAN get no motion events over plain HTTP."]
     if settings.https and settings.https_host not in ("127.0.0.1", "localhost", "::1"):
         lines += ["  Anyone on this network can open the phone page and stream to this server."]
+    warning = exposure_warning(settings, key_configured)
+    if warning:
+        lines += ["", warning]
     sys.stderr.write("\n".join(lines) + "\n\n")
     sys.stderr.flush()
 

@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import logging
 import re
 import secrets
 import stat
+import textwrap
 from collections import Counter
 from collections.abc import Awaitable, Callable, MutableMapping
 from dataclasses import dataclass
@@ -125,6 +127,82 @@ def ensure_access_key(settings: Settings) -> tuple[Settings, bool]:
         settings.state_dir.mkdir(parents=True, exist_ok=True)
         write_private(path, (key + "\n").encode("ascii"))
     return settings.model_copy(update={"access_key": key}), False
+
+
+def binds_beyond_loopback(settings: Settings) -> list[str]:
+    """The listening addresses other machines can reach ("HTTP 0.0.0.0:8000", ...)."""
+    out = []
+    if not _is_loopback_bind(settings.http_host):
+        out.append(f"HTTP {settings.http_host or '0.0.0.0'}:{settings.http_port}")
+    if settings.https and not _is_loopback_bind(settings.https_host):
+        out.append(f"HTTPS {settings.https_host or '0.0.0.0'}:{settings.https_port}")
+    return out
+
+
+def _is_loopback_bind(host: str) -> bool:
+    return bool(host) and is_loopback(host.strip("[]").lower())
+
+
+def prepare_access(settings: Settings) -> tuple[Settings, bool]:
+    """What ``phonepose serve`` runs with, and whether the access key was configured.
+
+    A server other machines can reach always has a key: the configured one, else one generated
+    at first start and kept (0600) in the state folder. A loopback-only server without a
+    configured key stays open: only this machine reaches it."""
+    if settings.access_key is not None:
+        return settings, True
+    if not binds_beyond_loopback(settings):
+        return settings, False
+    return ensure_access_key(settings)
+
+
+def exposure_warning(settings: Settings, key_configured: bool) -> str | None:
+    """One paragraph for stderr when the server is reachable from the network without a
+    configured access key (None otherwise)."""
+    exposed = binds_beyond_loopback(settings)
+    if not exposed or key_configured:
+        return None
+    text = (
+        f"WARNING: phonepose listens on {' and '.join(exposed)}, which other machines on this "
+        "network can reach, and no access key was set. Anyone there can open the phone page "
+        "and stream into this server; whoever has the access key sees every phone's live pose "
+        "and downloads every recording (trial CSV, raw samples, zip) and calibration. A key "
+        f"was generated and stored in {access_key_path(settings)} (mode 0600); it is in the "
+        "laptop viewer URL above, so share that URL with no one. A viewer without the key sees "
+        "only the phones that scanned its pairing code. To choose the key yourself set "
+        "PHONEPOSE_ACCESS_KEY (16-128 of A-Z a-z 0-9 _ -; the environment keeps it out of the "
+        "process list, unlike --access-key); to serve this machine only, bind 127.0.0.1."
+    )
+    if not _is_loopback_bind(settings.http_host):
+        text += (
+            " The HTTP port is not encrypted: a key or recording sent over it can be read on "
+            "the network; keep http_host on 127.0.0.1 and let phones use HTTPS."
+        )
+    return textwrap.fill(text, width=96)
+
+
+_SECRET_QUERY = re.compile(r"\b(key|token)=[^&\s\"']*")
+
+
+class RedactSecrets(logging.Filter):
+    """Replaces ``key=...`` and ``token=...`` values in log records (uvicorn's access log)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(
+                _SECRET_QUERY.sub(r"\1=…", a) if isinstance(a, str) else a for a in record.args
+            )
+        if isinstance(record.msg, str):
+            record.msg = _SECRET_QUERY.sub(r"\1=…", record.msg)
+        return True
+
+
+def redact_secrets() -> None:
+    """Keep access keys and viewer tokens out of uvicorn's logs (call after uvicorn's Config)."""
+    for name in ("uvicorn.access", "uvicorn.error"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactSecrets) for f in logger.filters):
+            logger.addFilter(RedactSecrets())
 
 
 TokenChecker = Callable[[str, str | None], bool]
