@@ -17,7 +17,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from phonepose import protocol
+from phonepose import archive_cli, protocol
 from phonepose.core import trackers
 from phonepose.settings import Settings, SettingsError, load_settings
 
@@ -368,6 +368,10 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.what == "load":
+        from phonepose import loadbench
+
+        return loadbench.main(args)
     from phonepose import bench
 
     return bench.main(args)
@@ -433,8 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--report", default="bench-results", help="folder for the report (markdown and figures)"
     )
-    bench.add_argument("--phones", type=int, default=100)
-    bench.add_argument("--seconds", type=float, default=10.0)
+    bench.add_argument("--phones", type=int, default=100, help="load: simulated phones")
+    bench.add_argument("--seconds", type=float, default=10.0, help="load: s of streaming")
+    bench.add_argument("--key", default=None, help="load: the access key viewers give")
     bench.add_argument("--json", action="store_true", help="print JSON")
     schema = sub.add_parser("schema", help="print the protocol's JSON Schema")
     schema.add_argument(
@@ -444,6 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     vectors.add_argument(
         "--write", action="store_true", help="also write shared/vectors/frames.json"
     )
+    archive_cli.add_parser(sub)
     return parser
 
 
@@ -466,6 +472,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _schema(args)
     if args.command == "vectors":
         return _vectors(args)
+    if args.command == "archive":
+        return archive_cli.run(args)
     commands = {"replay": _replay, "calibrate": _calibrate, "simulate": _simulate, "bench": _bench}
     try:
         return commands[args.command](args)
