@@ -153,14 +153,17 @@ describe("PhoneSession", () => {
     session.addSamples(samples(1)); // 3, made while offline
     vi.advanceTimersByTime(1000);
     server.welcome({ trial_id: "T1", next_seq: 2, kind: "trial" });
-    expect(server.types()).toEqual(["hello", "batch 2", "batch 3"]);
-    expect(session.pending.map((batch) => batch.seq)).toEqual([2, 3]);
+    // Batches 2 and 3 were never stored: they go as one batch 2 (the server limits messages/s).
+    expect(server.types()).toEqual(["hello", "batch 2"]);
+    const resent = server.last.sent[1];
+    expect(resent?.type === "batch" && resent.samples.length).toBe(5);
+    expect(session.pending.map((batch) => batch.seq)).toEqual([2]);
     expect(session.samplesAcked).toBe(5); // batch 1 counts: it is on disk
     expect(session.trialId).toBe("T1");
-    server.reply({ type: "ack", seq: 3, samples: 10 });
+    server.reply({ type: "ack", seq: 2, samples: 10 });
     expect(session.samplesAcked).toBe(session.samplesSent);
     session.addSamples(samples(1));
-    expect(server.types().at(-1)).toBe("batch 4");
+    expect(server.types().at(-1)).toBe("batch 3");
   });
 
   it.each([
@@ -229,7 +232,10 @@ describe("PhoneSession", () => {
     server.reply({ type: "error", code: "out_of_order", message: "expected batch 0, got 1", seq: 1, expected_seq: 0 });
     expect(server.types().at(-1)).toBe("trial_start");
     server.reply({ type: "trial_started", trial_id: "T2", tracker: "seed", kind: "trial" });
-    expect(server.types().slice(-2)).toEqual(["batch 0", "batch 1"]);
+    // What is left (batches 1 and 2) goes to the new trial as one batch 0.
+    expect(server.types().slice(-2)).toEqual(["trial_start", "batch 0"]);
+    const resent = server.last.sent.at(-1);
+    expect(resent?.type === "batch" && resent.samples.length).toBe(2);
   });
 
   it("sends the pending batches again after a storage error", () => {

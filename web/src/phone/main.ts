@@ -1,45 +1,101 @@
 /**
- * The phone page: Start streams the phone's motion sensors to the server, Stop ends the trial.
+ * The phone page: trials (name, ground truth, result), the tape measure, the calibration wizard,
+ * and the streaming behind them.
  *
  * Events → {@link SensorPipeline} (the one place browser conventions are converted) → every
- * BATCH_INTERVAL ms a batch → {@link PhoneSession} (acks, resends, reconnects). The page shows the
- * connection, counts, the measured rate, the trial and the pose the server sends back, and
- * mirrors the same facts on `window.__phonepose` for tests.
+ * BATCH_INTERVAL ms a batch → {@link PhoneSession} (acks, resends, reconnects), which reports to
+ * the IndexedDB backlog so a reload keeps what the server has not acknowledged. The calibration
+ * wizard reads the same samples to check poses. The page mirrors its facts on
+ * `window.__phonepose` (read-only for tests).
  */
 
 import "./phone.css";
-import { socketUrl, type Quaternion, type Vector3 } from "../protocol";
+import {
+  socketUrl,
+  type CalibrationSummary,
+  type Measurement,
+  type Quaternion,
+  type TrialKind,
+  type TrialResult,
+  type TrialTruth,
+  type Vector3,
+} from "../protocol";
+import { BacklogStore, MemoryBacklogBackend } from "./backlog";
+import { IndexedDbBacklogBackend } from "./backlog-idb";
+import {
+  chooseCalibration,
+  describeCalibration,
+  fetchCalibrations,
+  loadCurrent,
+  loadUseCalibration,
+  storeCurrent,
+  storeUseCalibration,
+} from "./calibrations";
 import { loadDeviceId } from "./device-id";
+import type { TrialOptions } from "./messages";
+import { loadPairCode } from "./pair";
+import { posePicture } from "./pictures";
+import { POSES } from "./pose";
 import { describeProblem, diagnose, type Problem, type ProblemFacts } from "./problems";
-import { RateMeter } from "./rate";
-import { PhoneSession, type ConnectionState } from "./session";
+import { RateMeter, rateWarning, type RateWarning } from "./rate";
+import { PhoneSession, type ConnectionState, type StoppedTrial } from "./session";
 import { isSendableMotion, orientationFromEvent, rawMotionFromEvent, SensorPipeline } from "./sensors";
+import { CalibrationWizard, type WizardState } from "./wizard";
 
-const BATCH_INTERVAL = 50; // ms between batches
+const BATCH_INTERVAL = 100; // ms between batches: 10 a second, well under the server's limit
 const PROBLEM_DELAY = 1500; // ms after Start before missing events are explained
 const RATE_STALE = 1.0; // s without events after which the rate shows 0
 const DISPLAY_INTERVAL = 200; // ms between screen updates
+const HEALTH_INTERVAL = 5000; // ms between server probes while not connected
+const NO_SERVER_AFTER = 3000; // ms of failed connecting before "no server" is shown
+const DEFAULT_HOLD = 10; // s per calibration pose (the thesis's)
+
+type Mode = "trial" | "measure" | "calibrate";
 
 /** What tests read with page.evaluate; updated in place, never replaced. */
 export interface PhonePageState {
   connection: ConnectionState;
+  /** false: /api/health did not answer (the page opened offline, or the server is down). */
+  serverReachable: boolean | null;
   deviceId: string;
+  mode: Mode;
   trialId: string | null;
-  /** Samples put into batches in this trial. */
+  /** Kind of the trial being recorded; null when none. */
+  recordingKind: TrialKind | null;
+  /** Samples put into batches in this trial (kept over a reload). */
   samplesSent: number;
   /** Samples of acknowledged batches in this trial. */
   samplesAcked: number;
+  /** Samples waiting for an acknowledgement (in memory and in IndexedDB). */
+  backlog: number;
   /** Hz, from event timestamps over the last 2 s. */
   rateHz: number;
+  /** ms, standard deviation of the intervals between events. */
+  jitterMs: number;
+  rateWarning: RateWarning;
   /** devicemotion events received since Start (empty ones too). */
   eventsSeen: number;
   /** The server's latest pose for this phone (start frame, m). */
   lastPose: { seq: number; t: number; q: Quaternion; p: Vector3; v: Vector3; rest: boolean } | null;
   problem: Problem | null;
-  /** Extra facts, useful when reading a bug report. */
   recording: boolean;
   accelerationSign: 1 | -1 | null;
   lastError: { code: string; message: string; seq?: number } | null;
+  /** The wizard and the calibration in use. */
+  calibration: WizardState & { current: CalibrationSummary | null; use: boolean };
+  /** trial_stopped of the last trial, with its result. */
+  lastResult: (TrialResult & { trialId: string; kind: string }) | null;
+  lastStopped: { trialId: string; kind: string; samples: number; duration_s: number } | null;
+  lastMeasurement: Measurement | null;
+  measurements: Measurement[];
+  /** Visibility changes sent in this trial. */
+  hiddenChanges: number;
+  /** The page took back a trial from IndexedDB at load. */
+  restored: { trialId: string | null; kind: string; batches: number; samples: number } | null;
+  serviceWorker: "registered" | "unsupported" | "insecure" | "failed" | null;
+  /** The page is controlled by the service worker (opens offline). */
+  offlineReady: boolean;
+  backlogStorage: "indexeddb" | "memory" | null;
 }
 
 // ---------------------------------------------------------------------------- DOM
@@ -50,37 +106,100 @@ function element<T extends HTMLElement>(testId: string): T {
   return found;
 }
 
-const startButton = element<HTMLButtonElement>("start");
-const stopButton = element<HTMLButtonElement>("stop");
-const connectionText = element("connection");
-const samplesSentText = element("samples-sent");
-const samplesAckedText = element("samples-acked");
-const rateText = element("rate");
-const trialText = element("trial-id");
-const poseText = element("pose");
-const problemBox = element("problem");
-const deviceIdText = element("device-id");
-const errorText = element("last-error");
+const ui = {
+  connection: element("connection"),
+  rate: element("rate"),
+  jitter: element("jitter"),
+  backlog: element("backlog"),
+  calibrationBadge: element("calibration-badge"),
+  problem: element("problem"),
+  noServer: element("no-server"),
+  rateWarning: element("rate-warning"),
+  notice: element("notice"),
+  trialStart: element<HTMLButtonElement>("trial-start"),
+  trialStop: element<HTMLButtonElement>("trial-stop"),
+  trialName: element<HTMLInputElement>("trial-name"),
+  truthKind: element<HTMLSelectElement>("truth-kind"),
+  truthValueField: element("truth-value-field"),
+  truthValueLabel: element("truth-value-label"),
+  truthValue: element<HTMLInputElement>("truth-value"),
+  trialResult: element("trial-result"),
+  measurement: element("measurement"),
+  measurementValue: element("measurement-value"),
+  measurementSigma: element("measurement-sigma"),
+  measureState: element("measure-state"),
+  measureStart: element<HTMLButtonElement>("measure"),
+  measureStop: element<HTMLButtonElement>("measure-stop"),
+  history: element("measurement-history"),
+  calibrationCurrent: element("calibration-current"),
+  useCalibration: element<HTMLInputElement>("use-calibration"),
+  calibrate: element<HTMLButtonElement>("calibrate"),
+  choose: element<HTMLButtonElement>("calibration-choose"),
+  choices: element("calibration-list"),
+  wizard: element("wizard"),
+  wizardStep: element("wizard-step"),
+  wizardTitle: element("wizard-title"),
+  picture: element("pose-picture"),
+  instruction: element("wizard-instruction"),
+  feedback: element("pose-feedback"),
+  progress: element("hold-progress"),
+  offer: element("wizard-offer"),
+  six: element<HTMLButtonElement>("calibrate-six"),
+  finish: element<HTMLButtonElement>("calibrate-finish"),
+  cancel: element<HTMLButtonElement>("calibrate-cancel"),
+  calibrationResult: element("calibration-result"),
+  samplesSent: element("samples-sent"),
+  samplesAcked: element("samples-acked"),
+  trialId: element("trial-id"),
+  trialKind: element("trial-kind"),
+  pose: element("pose"),
+  deviceId: element("device-id"),
+  error: element("last-error"),
+};
+const tabs = [...document.querySelectorAll<HTMLButtonElement>("[data-tab]")];
+const panels = [...document.querySelectorAll<HTMLElement>("[data-panel]")];
 
 // ---------------------------------------------------------------------------- state
 
+const params = new URLSearchParams(location.search);
+const holdSeconds = clamp(Number(params.get("hold") ?? DEFAULT_HOLD) || DEFAULT_HOLD, 1, 120);
 const deviceId = loadDeviceId();
 const pipeline = new SensorPipeline();
 const rate = new RateMeter();
+const wizard = new CalibrationWizard(holdSeconds);
+
+let currentCalibration: CalibrationSummary | null = loadCurrent();
+let useCalibration = loadUseCalibration();
 
 const state: PhonePageState = {
   connection: "closed",
+  serverReachable: null,
   deviceId,
+  mode: "trial",
   trialId: null,
+  recordingKind: null,
   samplesSent: 0,
   samplesAcked: 0,
+  backlog: 0,
   rateHz: 0,
+  jitterMs: 0,
+  rateWarning: null,
   eventsSeen: 0,
   lastPose: null,
   problem: null,
   recording: false,
   accelerationSign: null,
   lastError: null,
+  calibration: { ...wizard.state, current: currentCalibration, use: useCalibration },
+  lastResult: null,
+  lastStopped: null,
+  lastMeasurement: null,
+  measurements: [],
+  hiddenChanges: 0,
+  restored: null,
+  serviceWorker: null,
+  offlineReady: false,
+  backlogStorage: null,
 };
 Object.defineProperty(window, "__phonepose", { value: state, writable: false });
 
@@ -92,17 +211,30 @@ const facts: ProblemFacts = {
   emptyEvents: 0,
 };
 
-const session = new PhoneSession({
-  url: socketUrl("/ws/phone"),
-  deviceId,
-  userAgent: navigator.userAgent,
-  onChange: () => syncState(), // keep window.__phonepose current; the screen follows on a timer
-});
+// In memory until IndexedDB opens (a moment after load), or for good where it is missing.
+let backlog = new BacklogStore(new MemoryBacklogBackend());
+let session = makeSession(backlog);
+
+function makeSession(persistence: BacklogStore): PhoneSession {
+  const pair = loadPairCode();
+  return new PhoneSession({
+    url: socketUrl("/ws/phone"),
+    deviceId,
+    userAgent: navigator.userAgent,
+    ...(pair ? { pair } : {}),
+    persistence,
+    onChange: () => onSessionChange(),
+  });
+}
 
 let listening = false;
 let lastEventTime = -Infinity; // s, event clock
 let problemTimer: number | null = null;
 let wakeLock: WakeLockSentinel | null = null;
+let connectingSince: number | null = null; // ms, Date.now() when the connection was last lost
+let handledStop: string | null = null; // trial id of the last trial_stopped shown
+let calibrationCancelled = false;
+let notice = "";
 
 // ---------------------------------------------------------------------------- sensors
 
@@ -148,8 +280,7 @@ function requestMotionPermission(): Promise<void> {
   if (requests.length === 0) return Promise.resolve();
   return Promise.all(requests).then(
     (answers) => {
-      // Motion is what matters; orientation only adds q.
-      facts.permission = answers[0] ?? "unknown";
+      facts.permission = answers[0] ?? "unknown"; // motion is what matters; orientation adds q
     },
     () => {
       facts.permission = "denied";
@@ -157,7 +288,7 @@ function requestMotionPermission(): Promise<void> {
   );
 }
 
-// ---------------------------------------------------------------------------- wake lock
+// ---------------------------------------------------------------------------- wake lock, visibility
 
 async function keepScreenOn(): Promise<void> {
   if (!state.recording || document.visibilityState !== "visible") return;
@@ -170,13 +301,28 @@ async function keepScreenOn(): Promise<void> {
 }
 
 document.addEventListener("visibilitychange", () => {
+  const hidden = document.visibilityState === "hidden";
+  // The trial records the hidden stretch (motion events stop then), so it is marked, not silently
+  // shortened. Event clock: performance.now() is the clock of event.timeStamp.
+  if (state.recording) session.setHidden(hidden, performance.now() / 1000);
   // The lock is released whenever the page hides; take it again when it shows.
-  void keepScreenOn();
+  if (!hidden) void keepScreenOn();
+  render();
 });
 
-// ---------------------------------------------------------------------------- start / stop
+// ---------------------------------------------------------------------------- trials
 
-function start(): void {
+function truthFromForm(): TrialTruth | null {
+  const kind = ui.truthKind.value;
+  const value = Number(ui.truthValue.value);
+  if (!(value > 0) || !Number.isFinite(value)) return null;
+  if (kind === "distance") return { kind: "distance", distance_m: value };
+  if (kind === "semicircle") return { kind: "semicircle", radius_m: value };
+  return null;
+}
+
+/** Starts recording a trial of `kind`; called from a tap (iOS permission). */
+function startRecording(kind: TrialKind, options: TrialOptions): void {
   const permission = requestMotionPermission(); // first, synchronously in the tap
   listen();
   pipeline.clear();
@@ -185,7 +331,11 @@ function start(): void {
   state.eventsSeen = 0;
   state.problem = null;
   state.recording = true;
-  session.start();
+  state.recordingKind = kind;
+  state.hiddenChanges = 0;
+  notice = "";
+  handledStop = null;
+  session.start({ ...options, kind });
   void keepScreenOn();
   if (problemTimer !== null) window.clearTimeout(problemTimer);
   problemTimer = window.setTimeout(() => {
@@ -198,7 +348,8 @@ function start(): void {
   render();
 }
 
-function stop(): void {
+function stopRecording(): void {
+  if (!state.recording) return;
   session.addSamples(pipeline.take());
   session.stop();
   state.recording = false;
@@ -207,20 +358,222 @@ function stop(): void {
   render();
 }
 
-startButton.addEventListener("click", start);
-stopButton.addEventListener("click", stop);
+function calibrationChoice(): string | null {
+  return useCalibration ? null : "none";
+}
+
+function startTrial(): void {
+  if (state.recording) return;
+  const name = ui.trialName.value.trim();
+  startRecording("trial", {
+    ...(name ? { name } : {}),
+    truth: truthFromForm(),
+    calibrationId: calibrationChoice(),
+  });
+}
+
+function startMeasure(): void {
+  if (state.recording) return;
+  startRecording("measure", { name: "tape measure", calibrationId: calibrationChoice() });
+}
+
+function startCalibration(): void {
+  if (state.recording) return;
+  calibrationCancelled = false;
+  wizard.begin();
+  // The calibration trial records raw readings: the server fits them, so none is applied.
+  startRecording("calibration", { name: "calibration", calibrationId: "none" });
+}
+
+ui.trialStart.addEventListener("click", startTrial);
+ui.trialStop.addEventListener("click", stopRecording);
+ui.measureStart.addEventListener("click", startMeasure);
+ui.measureStop.addEventListener("click", stopRecording);
+ui.calibrate.addEventListener("click", startCalibration);
+ui.six.addEventListener("click", () => {
+  wizard.extend();
+  render();
+});
+ui.finish.addEventListener("click", () => {
+  wizard.finish();
+  stopRecording();
+});
+ui.cancel.addEventListener("click", () => {
+  calibrationCancelled = true;
+  wizard.cancel();
+  if (state.recordingKind === "calibration") stopRecording();
+  render();
+});
+ui.truthKind.addEventListener("change", () => render());
+ui.useCalibration.addEventListener("change", () => {
+  useCalibration = ui.useCalibration.checked;
+  storeUseCalibration(useCalibration);
+  render();
+});
+for (const tab of tabs) {
+  tab.addEventListener("click", () => {
+    state.mode = (tab.dataset["tab"] as Mode | undefined) ?? "trial";
+    render();
+  });
+}
 
 window.setInterval(() => {
   const samples = pipeline.take();
-  if (state.recording) session.addSamples(samples);
+  if (!state.recording) return;
+  session.addSamples(samples);
+  if (state.recordingKind === "calibration") {
+    wizard.feed(samples);
+    // The last pose held: stop the trial; the server fits and answers in trial_stopped.
+    if (wizard.state.phase === "fitting") stopRecording();
+  }
 }, BATCH_INTERVAL);
 
-window.addEventListener("pagehide", () => session.dispose());
+window.addEventListener("pagehide", () => {
+  void backlog.flush();
+  session.dispose();
+});
+
+// ---------------------------------------------------------------------------- server replies
+
+function onSessionChange(): void {
+  syncState();
+  const stopped = session.stopped;
+  if (stopped !== null && stopped.trialId !== handledStop) {
+    handledStop = stopped.trialId;
+    onStopped(stopped);
+  }
+  const told = session.serverCalibration;
+  if (told !== undefined && told !== null && told.calibration_id !== currentCalibration?.calibration_id) {
+    setCurrentCalibration(told);
+  }
+}
+
+function onStopped(stopped: StoppedTrial): void {
+  if (stopped.kind !== "calibration") return;
+  if (calibrationCancelled || wizard.state.phase === "idle") return;
+  if (stopped.calibration) {
+    wizard.fitted(stopped.calibration);
+    setCurrentCalibration(stopped.calibration);
+  } else {
+    wizard.failed(
+      stopped.calibrationError ??
+        "The server stored the poses but sent no calibration back (it may be older than this page).",
+    );
+  }
+}
+
+function setCurrentCalibration(summary: CalibrationSummary | null): void {
+  currentCalibration = summary;
+  storeCurrent(summary);
+}
+
+// ---------------------------------------------------------------------------- calibrations list
+
+async function showChoices(): Promise<void> {
+  ui.choices.hidden = false;
+  ui.choices.replaceChildren(listItem("Loading…"));
+  let found: CalibrationSummary[];
+  try {
+    found = await fetchCalibrations(deviceId);
+  } catch (error) {
+    ui.choices.replaceChildren(listItem(`Could not load the list: ${String(error)}`));
+    return;
+  }
+  const items = found.map((summary) => {
+    const button = document.createElement("button");
+    button.type = "button";
+    button.className = "wide-button";
+    button.dataset["testid"] = "calibration-choice";
+    button.dataset["calibrationId"] = summary.calibration_id;
+    button.textContent =
+      (summary.calibration_id === currentCalibration?.calibration_id ? "✓ " : "") +
+      describeCalibration(summary);
+    button.addEventListener("click", () => void choose(summary));
+    const item = document.createElement("li");
+    item.append(button);
+    return item;
+  });
+  ui.choices.replaceChildren(...(items.length > 0 ? items : [listItem("No calibrations on the server yet.")]));
+}
+
+async function choose(summary: CalibrationSummary): Promise<void> {
+  try {
+    await chooseCalibration(deviceId, summary.calibration_id);
+  } catch (error) {
+    notice = `Could not choose that calibration: ${String(error)}`;
+    render();
+    return;
+  }
+  setCurrentCalibration(summary);
+  useCalibration = true;
+  storeUseCalibration(true);
+  ui.choices.hidden = true;
+  render();
+}
+
+function listItem(text: string): HTMLLIElement {
+  const item = document.createElement("li");
+  item.textContent = text;
+  return item;
+}
+
+ui.choose.addEventListener("click", () => void showChoices());
+
+// ---------------------------------------------------------------------------- server reachability
+
+async function probeServer(): Promise<void> {
+  try {
+    const response = await fetch("/api/health", { cache: "no-store" });
+    state.serverReachable = response.ok;
+  } catch {
+    state.serverReachable = false;
+  }
+  render();
+}
+
+window.setInterval(() => {
+  if (state.connection !== "open") void probeServer();
+}, HEALTH_INTERVAL);
+
+// ---------------------------------------------------------------------------- PWA
+
+function registerServiceWorker(): void {
+  if (!window.isSecureContext) {
+    state.serviceWorker = "insecure";
+    return;
+  }
+  if (!("serviceWorker" in navigator)) {
+    state.serviceWorker = "unsupported";
+    return;
+  }
+  state.offlineReady = navigator.serviceWorker.controller !== null;
+  navigator.serviceWorker.addEventListener("controllerchange", () => {
+    state.offlineReady = navigator.serviceWorker.controller !== null;
+  });
+  navigator.serviceWorker.register("/phone/sw.js", { scope: "/phone/" }).then(
+    () => {
+      state.serviceWorker = "registered";
+    },
+    (error: unknown) => {
+      // A self-signed certificate refuses service workers (see the README); the page still works.
+      state.serviceWorker = "failed";
+      console.warn(`phonepose: no service worker: ${String(error)}`);
+    },
+  );
+}
 
 // ---------------------------------------------------------------------------- display
 
+function clamp(value: number, low: number, high: number): number {
+  return Math.min(high, Math.max(low, value));
+}
+
 function fixed(value: number, digits: number): string {
   return (value >= 0 ? "+" : "") + value.toFixed(digits);
+}
+
+function metres(value: number): string {
+  return `${value.toFixed(3)} m`;
 }
 
 function syncState(): void {
@@ -228,8 +581,12 @@ function syncState(): void {
   state.trialId = session.trialId;
   state.samplesSent = session.samplesSent;
   state.samplesAcked = session.samplesAcked;
+  state.backlog = session.backlogSamples;
   const now = performance.now() / 1000; // s, the same clock as event.timeStamp
-  state.rateHz = now - lastEventTime > RATE_STALE ? 0 : rate.rateHz;
+  const stale = now - lastEventTime > RATE_STALE;
+  state.rateHz = stale ? 0 : rate.rateHz;
+  state.jitterMs = stale ? 0 : rate.jitterMs;
+  state.rateWarning = rateWarning(rate, now, state.recording && document.visibilityState === "visible");
   state.accelerationSign = pipeline.gravitySign.sign;
   const pose = session.lastPose;
   state.lastPose =
@@ -239,31 +596,372 @@ function syncState(): void {
   const error = session.lastError;
   state.lastError = error === null ? null : { ...error };
   if (session.protocolRefused) state.problem = "protocol_version";
+  state.calibration = {
+    ...wizard.state,
+    held: wizard.state.held.map((held) => ({ ...held })),
+    current: currentCalibration,
+    use: useCalibration,
+  };
+  const stopped = session.stopped;
+  state.lastStopped = stopped
+    ? { trialId: stopped.trialId, kind: stopped.kind, samples: stopped.samples, duration_s: stopped.duration_s }
+    : null;
+  state.lastResult =
+    stopped?.result != null ? { ...stopped.result, trialId: stopped.trialId, kind: stopped.kind } : null;
+  state.measurements = session.measurements.map((item) => ({ ...item }));
+  state.lastMeasurement = state.measurements[state.measurements.length - 1] ?? null;
+  state.hiddenChanges = session.visibility.length;
+  if (state.connection === "open") {
+    connectingSince = null;
+    state.serverReachable = true;
+  } else if (connectingSince === null) {
+    connectingSince = Date.now();
+  }
+}
+
+function connectionText(): string {
+  switch (state.connection) {
+    case "open":
+      return "connected";
+    case "connecting":
+      return "connecting…";
+    case "reconnecting":
+      return "reconnecting…";
+    case "closed":
+      return state.serverReachable === false ? "no server" : "not connected";
+  }
+}
+
+function noServerText(): string {
+  const waiting = connectingSince !== null && Date.now() - connectingSince > NO_SERVER_AFTER;
+  const unreachable = state.serverReachable === false;
+  if (state.connection === "open" || !(unreachable || (state.recording && waiting))) return "";
+  const backlogText =
+    state.backlog > 0
+      ? ` ${state.backlog} samples wait on this phone and go as soon as it is back.`
+      : " What you record is kept on this phone and sent when it is back.";
+  return (
+    `No server: the phonepose server at ${location.host} does not answer` +
+    `${navigator.onLine ? "" : " (this phone is offline)"}.` +
+    backlogText
+  );
+}
+
+function renderTabs(): void {
+  for (const tab of tabs) {
+    const selected = tab.dataset["tab"] === state.mode;
+    tab.setAttribute("aria-selected", String(selected));
+  }
+  for (const panel of panels) panel.hidden = panel.dataset["panel"] !== state.mode;
+}
+
+function renderTrial(): void {
+  const recordingTrial = state.recording && state.recordingKind === "trial";
+  ui.trialStart.disabled = state.recording || state.problem === "protocol_version";
+  ui.trialStop.disabled = !recordingTrial;
+  const kind = ui.truthKind.value;
+  ui.truthValueField.hidden = kind === "";
+  ui.truthValueLabel.textContent = kind === "semicircle" ? "radius (m)" : "distance (m)";
+  ui.trialName.disabled = state.recording;
+  ui.truthKind.disabled = state.recording;
+  ui.truthValue.disabled = state.recording;
+  const stopped = session.stopped;
+  const showResult = stopped !== null && stopped.kind === "trial" && !state.recording;
+  ui.trialResult.hidden = !showResult && !recordingTrial;
+  if (recordingTrial) {
+    const still = state.lastPose?.rest;
+    ui.trialResult.dataset["state"] = "recording";
+    ui.trialResult.textContent = `Recording${still === undefined ? "" : still ? " · still" : " · moving"}… ${state.samplesSent} samples.`;
+    return;
+  }
+  if (!showResult) return;
+  ui.trialResult.dataset["state"] = "result";
+  ui.trialResult.replaceChildren(...resultRows(stopped));
+}
+
+function resultRows(stopped: StoppedTrial): HTMLElement[] {
+  const rows: [string, string][] = [];
+  const result = stopped.result;
+  if (result === null) {
+    rows.push(["Stored", `${stopped.samples} samples, ${stopped.duration_s.toFixed(1)} s`]);
+    rows.push(["Result", "the server sent none"]);
+  } else {
+    const d = result.displacement_m;
+    rows.push(["Distance", metres(Math.hypot(d[0], d[1], d[2]))]);
+    rows.push(["Path length", metres(result.distance_m)]);
+    rows.push(["Displacement", `x ${fixed(d[0], 3)}  y ${fixed(d[1], 3)}  z ${fixed(d[2], 3)} m`]);
+    rows.push(["Duration", `${result.duration_s.toFixed(1)} s`]);
+    rows.push(["Tracker", result.tracker]);
+    if (result.truth) {
+      const truth =
+        result.truth.kind === "distance"
+          ? `moved ${result.truth.distance_m.toFixed(2)} m`
+          : `semicircle r = ${result.truth.radius_m.toFixed(2)} m`;
+      rows.push(["Ground truth", truth]);
+    }
+    if (result.error_m !== null) rows.push(["Error", metres(result.error_m)]);
+    rows.push(["Samples", String(stopped.samples)]);
+  }
+  rows.push(["Trial", stopped.trialId]);
+  const heading = document.createElement("h3");
+  heading.textContent = "Result";
+  const list = document.createElement("dl");
+  list.className = "rows";
+  for (const [name, value] of rows) {
+    const term = document.createElement("dt");
+    term.textContent = name;
+    const detail = document.createElement("dd");
+    detail.textContent = value;
+    detail.dataset["field"] = name.toLowerCase().replace(/ /g, "-");
+    list.append(term, detail);
+  }
+  return [heading, list];
+}
+
+function renderMeasure(): void {
+  const measuring = state.recording && state.recordingKind === "measure";
+  ui.measureStart.disabled = state.recording || state.problem === "protocol_version";
+  ui.measureStop.disabled = !measuring;
+  const last = session.measurements[session.measurements.length - 1];
+  const own = state.recordingKind === "measure" || session.stopped?.kind === "measure";
+  if (last && own) {
+    ui.measurementValue.textContent = `${last.distance_m.toFixed(3)} m`;
+    ui.measurementSigma.textContent =
+      last.distance_sigma_m === null ? "" : `± ${last.distance_sigma_m.toFixed(3)} m (1σ)`;
+    ui.measurement.dataset["distance"] = String(last.distance_m);
+  } else {
+    ui.measurementValue.textContent = "–";
+    ui.measurementSigma.textContent = "";
+    ui.measurement.dataset["distance"] = "";
+  }
+  if (measuring) {
+    const rest = state.lastPose?.rest;
+    ui.measureState.textContent =
+      rest === undefined
+        ? "Hold still…"
+        : rest
+          ? "Still. Move the phone to the other end, then hold it still."
+          : "Moving… hold still at the end to get the reading.";
+  } else if (own && session.stopped) {
+    ui.measureState.textContent = `${session.measurements.length} reading(s) in this session.`;
+  }
+  const items = own
+    ? [...session.measurements].reverse().map((item) => {
+        const li = document.createElement("li");
+        li.dataset["testid"] = "measurement-item";
+        li.dataset["index"] = String(item.index);
+        const sigma = item.distance_sigma_m === null ? "" : ` ± ${item.distance_sigma_m.toFixed(3)}`;
+        li.textContent = `${item.distance_m.toFixed(3)} m${sigma} · ${(item.t_end - item.t_start).toFixed(1)} s`;
+        return li;
+      })
+    : [];
+  if (ui.history.childElementCount !== items.length || items.length > 0) ui.history.replaceChildren(...items);
+}
+
+function renderCalibration(): void {
+  const w = wizard.state;
+  ui.calibrate.disabled = state.recording || state.problem === "protocol_version";
+  ui.calibrate.textContent = currentCalibration ? "Calibrate again" : "Calibrate";
+  ui.useCalibration.checked = useCalibration;
+  ui.calibrationCurrent.replaceChildren(...currentCalibrationRows());
+  ui.calibrationBadge.textContent = !useCalibration
+    ? "calibration off"
+    : currentCalibration
+      ? `calibrated: ${currentCalibration.verdict}`
+      : "no calibration";
+  const active = w.phase === "pose" || w.phase === "offer_six" || w.phase === "fitting";
+  ui.wizard.hidden = !active;
+  ui.wizard.dataset["phase"] = w.phase;
+  ui.choose.hidden = active;
+  if (active) ui.choices.hidden = true;
+  if (w.phase === "pose" && w.pose !== null) {
+    const pose = POSES[w.pose];
+    ui.wizardStep.textContent = `Pose ${w.step + 1} of ${w.poses.length}`;
+    ui.wizardTitle.textContent = pose.title;
+    if (ui.picture.dataset["pose"] !== pose.name) {
+      ui.picture.innerHTML = posePicture(pose.name, pose.title); // static markup of ours
+      ui.picture.dataset["pose"] = pose.name;
+    }
+    ui.instruction.textContent = `${pose.instruction} Hold it still for ${w.holdSeconds} s.`;
+    ui.feedback.textContent = w.hint;
+    ui.feedback.dataset["state"] = w.feedback ?? "";
+  } else if (w.phase === "offer_six") {
+    ui.wizardStep.textContent = "Four poses done";
+    ui.wizardTitle.textContent = "Six-face extension?";
+    ui.picture.replaceChildren();
+    ui.picture.dataset["pose"] = "";
+    ui.instruction.textContent = "";
+    ui.feedback.textContent = "";
+    ui.feedback.dataset["state"] = "";
+  } else if (w.phase === "fitting") {
+    ui.wizardStep.textContent = "";
+    ui.wizardTitle.textContent = "Fitting…";
+    ui.instruction.textContent = state.connection === "open" ? "The server fits the calibration." : "Waiting for the server…";
+    ui.feedback.textContent = "";
+  }
+  ui.progress.style.width = `${Math.round(w.progress * 100)}%`;
+  ui.progress.dataset["value"] = w.progress.toFixed(2);
+  ui.offer.hidden = w.phase !== "offer_six";
+  ui.calibrationResult.hidden = w.phase !== "done" && w.phase !== "failed";
+  ui.calibrationResult.dataset["state"] = w.phase;
+  if (w.phase === "done" && w.result) ui.calibrationResult.replaceChildren(...calibrationResultRows(w.result));
+  if (w.phase === "failed") {
+    const text = document.createElement("p");
+    text.textContent = `Calibration failed: ${w.error ?? "unknown reason"}. Press Calibrate to try again.`;
+    ui.calibrationResult.replaceChildren(text);
+  }
+}
+
+function currentCalibrationRows(): HTMLElement[] {
+  const line = document.createElement("p");
+  if (!currentCalibration) {
+    line.textContent = "No calibration yet. Trials use the raw readings.";
+    return [line];
+  }
+  line.textContent = `Current: ${describeCalibration(currentCalibration)}`;
+  line.dataset["calibrationId"] = currentCalibration.calibration_id;
+  return [line];
+}
+
+function calibrationResultRows(summary: CalibrationSummary): HTMLElement[] {
+  const verdict = document.createElement("p");
+  verdict.className = `verdict ${summary.verdict}`;
+  verdict.dataset["testid"] = "calibration-verdict";
+  verdict.textContent = `${summary.verdict.toUpperCase()}: ${summary.verdict_text}`;
+  const table = document.createElement("table");
+  table.className = "numbers";
+  const header = table.insertRow();
+  for (const text of ["axis", "bias (mg)", "gain"]) {
+    const cell = document.createElement("th");
+    cell.textContent = text;
+    header.append(cell);
+  }
+  (["x", "y", "z"] as const).forEach((axis, index) => {
+    const row = table.insertRow();
+    row.insertCell().textContent = axis;
+    row.insertCell().textContent = (((summary.bias[index] ?? 0) / 9.80665) * 1000).toFixed(1);
+    row.insertCell().textContent = (summary.gain[index]?.[index] ?? 1).toFixed(4);
+  });
+  const poses = document.createElement("table");
+  poses.className = "numbers";
+  const poseHeader = poses.insertRow();
+  for (const text of ["pose", "|g| residual (mg)", "held (s)"]) {
+    const cell = document.createElement("th");
+    cell.textContent = text;
+    poseHeader.append(cell);
+  }
+  for (const pose of summary.poses) {
+    const row = poses.insertRow();
+    row.insertCell().textContent = pose.label.replace(/_/g, " ");
+    row.insertCell().textContent = pose.residual_mg.toFixed(1);
+    row.insertCell().textContent =
+      pose.start_s !== null && pose.end_s !== null ? (pose.end_s - pose.start_s).toFixed(1) : "–";
+  }
+  const method = document.createElement("p");
+  const methodName = summary.method.startsWith("six") ? "Six-face" : "Four-pose";
+  method.textContent = `${methodName} calibration, stored on the server and on this phone; later trials use it.`;
+  return [verdict, table, poses, method];
 }
 
 function render(): void {
   syncState();
-  startButton.disabled = state.recording || state.problem === "protocol_version";
-  stopButton.disabled = !state.recording;
-  connectionText.textContent = state.connection;
-  connectionText.dataset["state"] = state.connection;
-  samplesSentText.textContent = String(state.samplesSent);
-  samplesAckedText.textContent = String(state.samplesAcked);
-  rateText.textContent = `${state.rateHz.toFixed(1)} Hz`;
-  trialText.textContent = state.trialId ?? "–";
+  renderTabs();
+  ui.connection.textContent = connectionText();
+  ui.connection.dataset["state"] = state.connection;
+  ui.rate.textContent = `${state.rateHz.toFixed(1)} Hz`;
+  ui.jitter.textContent = state.rateHz > 0 ? `jitter ${state.jitterMs.toFixed(1)} ms` : "jitter –";
+  ui.backlog.textContent = `backlog ${state.backlog}`;
+  ui.backlog.dataset["count"] = String(state.backlog);
+  ui.backlog.classList.toggle("waiting", state.backlog > 0 && state.connection !== "open");
+  const noServer = noServerText();
+  ui.noServer.hidden = noServer === "";
+  ui.noServer.textContent = noServer;
+  ui.rateWarning.hidden = state.rateWarning === null;
+  ui.rateWarning.dataset["warning"] = state.rateWarning ?? "";
+  ui.rateWarning.textContent =
+    state.rateWarning === "stopped"
+      ? "Motion events stopped. Keep this page in front and the screen on."
+      : state.rateWarning === "low"
+        ? `Only ${state.rateHz.toFixed(0)} Hz of motion events (under 30 Hz): close other apps and tabs; fast moves will be less accurate.`
+        : "";
+  const hidden = state.recording && state.hiddenChanges > 0;
+  const noticeText =
+    notice ||
+    (hidden
+      ? "This page was hidden during the trial: motion stopped then, and the trial marks that stretch."
+      : "");
+  ui.notice.hidden = noticeText === "";
+  ui.notice.textContent = noticeText;
+  renderTrial();
+  renderMeasure();
+  renderCalibration();
+  ui.samplesSent.textContent = String(state.samplesSent);
+  ui.samplesAcked.textContent = String(state.samplesAcked);
+  ui.trialId.textContent = state.trialId ?? "–";
+  ui.trialKind.textContent = state.recordingKind ?? "–";
   const p = state.lastPose?.p;
-  poseText.textContent = p
+  ui.pose.textContent = p
     ? `x ${fixed(p[0], 2)}  y ${fixed(p[1], 2)}  z ${fixed(p[2], 2)} m${state.lastPose?.rest ? "  (still)" : ""}`
     : "–";
-  deviceIdText.textContent = state.deviceId;
-  errorText.textContent = state.lastError
-    ? `${state.lastError.code}: ${state.lastError.message}`
-    : "";
-  errorText.hidden = state.lastError === null;
-  problemBox.hidden = state.problem === null;
-  problemBox.dataset["problem"] = state.problem ?? "";
-  problemBox.textContent = state.problem === null ? "" : describeProblem(state.problem);
+  ui.deviceId.textContent = state.deviceId;
+  ui.error.textContent = state.lastError ? `${state.lastError.code}: ${state.lastError.message}` : "";
+  ui.error.hidden = state.lastError === null;
+  ui.problem.hidden = state.problem === null;
+  ui.problem.dataset["problem"] = state.problem ?? "";
+  ui.problem.textContent = state.problem === null ? "" : describeProblem(state.problem);
 }
 
+// ---------------------------------------------------------------------------- start-up
+
+/** Opens the IndexedDB backlog and takes back a trial the last page left open. */
+async function restoreBacklog(): Promise<void> {
+  let opened: BacklogStore;
+  try {
+    opened = new BacklogStore(await IndexedDbBacklogBackend.open());
+    state.backlogStorage = "indexeddb";
+  } catch (error) {
+    state.backlogStorage = "memory";
+    console.warn(`phonepose: no IndexedDB, the backlog is kept in memory only: ${String(error)}`);
+    return;
+  }
+  if (state.recording) {
+    // A trial began before the database opened: keep this session, persist from now on.
+    return;
+  }
+  backlog = opened;
+  session.dispose();
+  session = makeSession(backlog);
+  const found = await backlog.load();
+  const snapshot = found.snapshot;
+  if (snapshot === null || snapshot.phase === "none") return;
+  const kind = snapshot.options.kind ?? "trial";
+  const samples = found.batches.reduce((sum, batch) => sum + batch.samples.length, 0);
+  state.restored = { trialId: snapshot.trialId, kind, batches: found.batches.length, samples };
+  session.restore(snapshot, found.batches);
+  handledStop = null;
+  if (kind === "calibration" || snapshot.phase === "stopping") {
+    // The wizard's place is not kept; what was recorded is sent and the trial closed.
+    session.stop();
+    notice =
+      kind === "calibration"
+        ? "The calibration was interrupted by a reload; its data is sent. Press Calibrate to do it again."
+        : `A stopped trial's last ${samples} samples are being sent.`;
+    state.mode = kind === "calibration" ? "calibrate" : state.mode;
+  } else {
+    // Keep recording the trial the page was recording (motion access is per page; iOS may need
+    // a tap, and then the page says that events are missing).
+    listen();
+    state.recording = true;
+    state.recordingKind = kind;
+    state.mode = kind === "measure" ? "measure" : "trial";
+    notice = `Trial resumed after a reload; ${samples} samples from before are being sent.`;
+    void keepScreenOn();
+  }
+  render();
+}
+
+registerServiceWorker();
+void probeServer();
+void restoreBacklog();
 window.setInterval(render, DISPLAY_INTERVAL);
 render();

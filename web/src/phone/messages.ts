@@ -14,6 +14,8 @@ import {
   type TrialKind,
   type TrialStartMessage,
   type TrialStopMessage,
+  type TrialTruth,
+  type VisibilityMessage,
 } from "../protocol";
 
 export const MAX_USER_AGENT_LENGTH = 500; // characters, the server refuses longer
@@ -25,6 +27,10 @@ export function buildHello(options: {
   deviceId: string;
   userAgent: string;
   label?: string;
+  /** A viewer's pair code; left out when absent. */
+  pair?: string;
+  /** The trial this phone holds open: after a server restart the server resumes it. */
+  trialId?: string;
 }): HelloMessage {
   if (!DEVICE_ID_PATTERN.test(options.deviceId)) {
     throw new Error(`device id ${JSON.stringify(options.deviceId)} is not [A-Za-z0-9_-]{1,64}`);
@@ -36,16 +42,35 @@ export function buildHello(options: {
     user_agent: options.userAgent.slice(0, MAX_USER_AGENT_LENGTH),
   };
   if (options.label) message.label = options.label.slice(0, MAX_NAME_LENGTH);
+  if (options.pair) message.pair = options.pair;
+  if (options.trialId) message.trial_id = options.trialId;
   return message;
 }
 
-export function buildTrialStart(
-  options: { name?: string; kind?: TrialKind; tracker?: string } = {},
-): TrialStartMessage {
+export interface TrialOptions {
+  name?: string;
+  kind?: TrialKind;
+  tracker?: string;
+  truth?: TrialTruth | null;
+  /** null: the device's current calibration; "none": no calibration. */
+  calibrationId?: string | null;
+}
+
+/**
+ * trial_start. truth and calibration_id are left out when null or absent: null is what the server
+ * assumes for a missing key.
+ */
+export function buildTrialStart(options: TrialOptions = {}): TrialStartMessage {
   const message: TrialStartMessage = { type: "trial_start", kind: options.kind ?? "trial" };
   if (options.name) message.name = options.name.slice(0, MAX_NAME_LENGTH);
   if (options.tracker) message.tracker = options.tracker;
+  if (options.truth) message.truth = options.truth;
+  if (options.calibrationId) message.calibration_id = options.calibrationId;
   return message;
+}
+
+export function buildVisibility(hidden: boolean, t: number): VisibilityMessage {
+  return { type: "visibility", hidden, t };
 }
 
 /** A batch; `samples` must be 1–1000 samples with strictly increasing t. */

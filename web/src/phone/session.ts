@@ -12,10 +12,22 @@
  * the error's `expected_seq`; `storage` makes it send the pending batches again after a pause.
  *
  * The network is a swappable {@link TransportFactory}, so tests drive the session without sockets.
+ *
+ * Persistence: every change of the pending batches and of the trial's facts (id, next seq, counts,
+ * options) is reported to an optional {@link SessionPersistence} (the page's IndexedDB backlog), and
+ * {@link PhoneSession.restore} takes them back after a page reload, so a reload loses nothing
+ * either. Batches carry a `key` that never changes (seq can: a new trial renumbers from 0).
+ *
+ * The hello names the trial the phone holds open, so a restarted server resumes it (welcome.trial
+ * then names it) instead of the phone opening a new one.
  */
 
 import {
   CLOSE_PROTOCOL_VERSION,
+  type CalibrationSummary,
+  type Measurement,
+  type TrialResult,
+  type VisibilityMessage,
   MAX_SAMPLES_PER_BATCH,
   parseServerMessage,
   type ErrorMessage,
@@ -27,7 +39,15 @@ import {
   type TrialStoppedMessage,
   type WelcomeMessage,
 } from "../protocol";
-import { buildBatch, buildHello, buildPing, buildTrialStart, buildTrialStop } from "./messages";
+import {
+  buildBatch,
+  buildHello,
+  buildPing,
+  buildTrialStart,
+  buildTrialStop,
+  buildVisibility,
+  type TrialOptions,
+} from "./messages";
 
 export type ConnectionState = "connecting" | "open" | "reconnecting" | "closed";
 
@@ -101,9 +121,42 @@ export const DEFAULT_SESSION_SETTINGS: Readonly<SessionSettings> = {
   maxPendingBatches: 72000,
 };
 
-interface PendingBatch {
+export interface PendingBatch {
+  /** Never changes, unique within the page's storage; orders batches after a reload. */
+  key: number;
   seq: number;
   samples: Sample[];
+}
+
+/** The trial's facts that a page reload must keep (the batches go separately). */
+export interface SessionSnapshot {
+  phase: TrialPhase;
+  trialId: string | null;
+  nextSeq: number;
+  samplesSent: number;
+  samplesAcked: number;
+  options: TrialOptions;
+  /** Visibility changes of this trial, in order. */
+  visibility: VisibilityMessage[];
+}
+
+/** Where the session reports what must survive a reload (see ./backlog.ts). */
+export interface SessionPersistence {
+  saveBatches(batches: readonly PendingBatch[]): void;
+  deleteBatches(keys: readonly number[]): void;
+  clearBatches(): void;
+  saveSnapshot(snapshot: SessionSnapshot): void;
+}
+
+/** What the server said at trial_stopped, with the contract's additions. */
+export interface StoppedTrial {
+  trialId: string;
+  kind: string;
+  samples: number;
+  duration_s: number;
+  result: TrialResult | null;
+  calibration: CalibrationSummary | null;
+  calibrationError: string | null;
 }
 
 export interface SessionOptions {
@@ -111,10 +164,13 @@ export interface SessionOptions {
   deviceId: string;
   userAgent: string;
   label?: string;
+  /** A viewer's pair code for hello. */
+  pair?: string;
   transport?: TransportFactory;
   settings?: Partial<SessionSettings>;
   /** Called after every change of what the UI shows. */
   onChange?: () => void;
+  persistence?: SessionPersistence;
 }
 
 type Timer = ReturnType<typeof setTimeout>;
@@ -133,6 +189,20 @@ export class PhoneSession {
   lastPose: PoseMessage | null = null;
   lastError: ErrorMessage | null = null;
   lastStopped: TrialStoppedMessage | null = null;
+  /** trial_stopped with result / calibration (contract additions); null until one arrives. */
+  stopped: StoppedTrial | null = null;
+  /** The device's current calibration as the server said in welcome; undefined: not said. */
+  serverCalibration: CalibrationSummary | null | undefined = undefined;
+  /** welcome.paired; null when the server does not say. */
+  paired: boolean | null = null;
+  /** trial_started.calibration_id: the calibration the server applies to this trial. */
+  trialCalibrationId: string | null = null;
+  /** Tape-measure readings of the current (or last) trial, by index. */
+  readonly measurements: Measurement[] = [];
+  /** The options of the current (or last) trial: kind, name, truth, calibration. */
+  trialOptions: TrialOptions = {};
+  /** Visibility changes of the current trial, in order (all resent to a new trial). */
+  readonly visibility: VisibilityMessage[] = [];
   /** The server's default tracker and the ones it offers (from welcome). */
   trackers: string[] = [];
   /** Fatal: the server refused this protocol version; no reconnects. */
@@ -146,6 +216,13 @@ export class PhoneSession {
   private welcomed = false;
   private wanted = false; // stay connected (after the first start)
   private nextSeq = 0; // seq of the next batch made
+  private nextKey = 0; // key of the next batch made
+  private visibilitySent = 0; // visibility messages sent on this connection for this trial
+  // Visibility messages known to be stored: a batch sent after them was acknowledged (the server
+  // handles a connection's messages in order). The rest are sent again after a reconnect.
+  private visibilityConfirmed = 0;
+  private visibilityBeforeSeq: number[] = []; // per message sent: seq of the next batch sent
+  private lastSnapshot = "";
   private nextToSend = 0; // seq of the first pending batch not yet sent on this connection
   private trialStartInFlight = false; // trial_start sent on this connection, no answer yet
   // The last resend after out_of_order: errors about batches sent before it, waiting for the same
@@ -167,8 +244,15 @@ export class PhoneSession {
   // ------------------------------------------------------------------ what the page calls
 
   /** Begins a new trial, connecting first when needed. */
-  start(): void {
+  start(options: TrialOptions = {}): void {
+    this.trialOptions = { ...options };
     this.pending.length = 0;
+    this.options.persistence?.clearBatches();
+    this.measurements.length = 0;
+    this.visibility.length = 0;
+    this.visibilitySent = this.visibilityConfirmed = 0;
+    this.stopped = null;
+    this.trialCalibrationId = null;
     this.nextSeq = 0;
     this.nextToSend = 0;
     this.samplesSent = 0;
@@ -196,14 +280,79 @@ export class PhoneSession {
   /** Queues samples (time order) as batches of at most 1000 and sends what can be sent. */
   addSamples(samples: readonly Sample[]): void {
     if (samples.length === 0 || (this.phase !== "starting" && this.phase !== "open")) return;
+    const made: PendingBatch[] = [];
     for (let start = 0; start < samples.length; start += MAX_SAMPLES_PER_BATCH) {
       const chunk = samples.slice(start, start + MAX_SAMPLES_PER_BATCH);
-      this.pending.push({ seq: this.nextSeq, samples: chunk });
+      const batch = { key: this.nextKey, seq: this.nextSeq, samples: chunk };
+      this.pending.push(batch);
+      made.push(batch);
+      this.nextKey += 1;
       this.nextSeq += 1;
       this.samplesSent += chunk.length;
     }
-    while (this.pending.length > this.settings.maxPendingBatches) this.pending.shift();
+    this.options.persistence?.saveBatches(made);
+    const dropped: number[] = [];
+    while (this.pending.length > this.settings.maxPendingBatches) {
+      const old = this.pending.shift();
+      if (old) dropped.push(old.key);
+    }
+    if (dropped.length > 0) this.options.persistence?.deleteBatches(dropped);
     this.flush();
+    this.changed();
+  }
+
+  /** The page was hidden or shown: recorded in the trial (sent now, or when connected). */
+  setHidden(hidden: boolean, t: number): void {
+    if (this.phase === "none") return;
+    this.visibility.push(buildVisibility(hidden, t));
+    this.flushVisibility();
+    this.changed();
+  }
+
+  /** Samples waiting for an acknowledgement (the backlog). */
+  get backlogSamples(): number {
+    let count = 0;
+    for (const batch of this.pending) count += batch.samples.length;
+    return count;
+  }
+
+  /** What a reload must keep, besides the batches. */
+  snapshot(): SessionSnapshot {
+    return {
+      phase: this.phase,
+      trialId: this.trialId,
+      nextSeq: this.nextSeq,
+      samplesSent: this.samplesSent,
+      samplesAcked: this.samplesAcked,
+      options: { ...this.trialOptions },
+      visibility: this.visibility.map((item) => ({ ...item })),
+    };
+  }
+
+  /**
+   * Takes back a trial a previous page left open (from IndexedDB) and connects: the server is
+   * asked in welcome whether it still holds that trial, and the batches are resent as after any
+   * reconnect. Does nothing for a snapshot without a trial.
+   */
+  restore(snapshot: SessionSnapshot, batches: readonly PendingBatch[]): void {
+    if (snapshot.phase === "none") return;
+    this.trialOptions = { ...snapshot.options };
+    this.phase = snapshot.phase;
+    this.trialId = snapshot.trialId;
+    this.samplesSent = snapshot.samplesSent;
+    this.samplesAcked = snapshot.samplesAcked;
+    this.visibility.length = 0;
+    this.visibility.push(...snapshot.visibility);
+    this.pending.length = 0;
+    const ordered = [...batches].sort((a, b) => a.key - b.key);
+    for (const batch of ordered) this.pending.push({ ...batch, samples: [...batch.samples] });
+    this.nextKey = (ordered[ordered.length - 1]?.key ?? -1) + 1;
+    const lastSeq = ordered[ordered.length - 1]?.seq;
+    this.nextSeq = Math.max(snapshot.nextSeq, lastSeq === undefined ? 0 : lastSeq + 1);
+    this.nextToSend = this.pending[0]?.seq ?? this.nextSeq;
+    if (this.trialId === null && this.phase !== "stopping") this.phase = "starting";
+    this.wanted = true;
+    if (this.transport === null) this.connect();
     this.changed();
   }
 
@@ -240,6 +389,10 @@ export class PhoneSession {
         deviceId: this.options.deviceId,
         userAgent: this.options.userAgent,
         ...(this.options.label ? { label: this.options.label } : {}),
+        ...(this.options.pair ? { pair: this.options.pair } : {}),
+        ...(this.trialId !== null && (this.phase === "open" || this.phase === "stopping")
+          ? { trialId: this.trialId }
+          : {}),
       }),
     );
     this.pingTimer = setInterval(() => this.keepAlive(), this.settings.pingInterval);
@@ -250,6 +403,7 @@ export class PhoneSession {
     this.welcomed = false;
     this.trialStartInFlight = false;
     this.outOfOrderResend = null;
+    this.visibilitySent = this.visibilityConfirmed; // unconfirmed ones go again
     this.clearTimers();
     if (code === CLOSE_PROTOCOL_VERSION || this.protocolRefused) {
       this.protocolRefused = true;
@@ -307,11 +461,24 @@ export class PhoneSession {
 
   private sendTrialStart(): void {
     this.trialStartInFlight = true;
-    this.send(buildTrialStart());
+    this.send(buildTrialStart(this.trialOptions));
+  }
+
+  /** Visibility messages not yet sent on this connection, once the trial is open. */
+  private flushVisibility(): void {
+    if (!this.welcomed || this.transport === null || this.trialStartInFlight) return;
+    if (this.phase !== "open" && this.phase !== "stopping") return;
+    while (this.visibilitySent < this.visibility.length) {
+      const message = this.visibility[this.visibilitySent];
+      if (message) this.send(message);
+      this.visibilityBeforeSeq[this.visibilitySent] = this.nextToSend;
+      this.visibilitySent += 1;
+    }
   }
 
   private sendStop(): void {
     this.flush(); // batches first: the server handles one connection's messages in order
+    this.flushVisibility();
     this.send(buildTrialStop());
   }
 
@@ -341,28 +508,77 @@ export class PhoneSession {
     this.changed();
   }
 
+  /** A measurement of the current trial, once per index (a resend replaces it). */
+  private addMeasurement(measurement: Measurement): void {
+    if (this.trialId !== null && measurement.trial_id !== this.trialId) return;
+    const copy: Measurement = {
+      trial_id: measurement.trial_id,
+      index: measurement.index,
+      t_start: measurement.t_start,
+      t_end: measurement.t_end,
+      distance_m: measurement.distance_m,
+      distance_sigma_m: measurement.distance_sigma_m,
+      displacement_m: measurement.displacement_m,
+      displacement_sigma_m: measurement.displacement_sigma_m,
+      path_length_m: measurement.path_length_m,
+    };
+    const at = this.measurements.findIndex((item) => item.index === copy.index);
+    if (at >= 0) this.measurements[at] = copy;
+    else {
+      this.measurements.push(copy);
+      this.measurements.sort((a, b) => a.index - b.index);
+    }
+  }
+
+  private onStopped(message: TrialStoppedMessage): void {
+    this.stopped = {
+      trialId: message.trial_id,
+      kind: message.kind ?? this.trialOptions.kind ?? "trial",
+      samples: message.samples,
+      duration_s: message.duration_s,
+      result: message.result ?? null,
+      calibration: message.calibration ?? null,
+      calibrationError: message.calibration_error ?? null,
+    };
+    for (const measurement of message.result?.measurements ?? []) this.addMeasurement(measurement);
+  }
+
   private handle(message: ServerMessage): void {
     switch (message.type) {
       case "welcome":
+        if (message.calibration !== undefined) this.serverCalibration = message.calibration;
+        this.paired = message.paired ?? null;
         this.onWelcome(message);
         break;
       case "trial_started":
+        this.trialCalibrationId = message.calibration_id ?? null;
         this.trialId = message.trial_id;
         this.trialStartInFlight = false;
         this.outOfOrderResend = null;
         if (this.phase === "starting") this.phase = "open";
         // A new trial numbers its batches from 0. Nothing was sent before trial_started, except
         // when an old trial was lost over a reconnect: then what is left is renumbered from 0.
-        this.pending.forEach((batch, index) => (batch.seq = index));
-        this.nextSeq = this.pending.length;
+        this.coalesce(0);
         this.samplesStored = 0;
+        this.visibilitySent = this.visibilityConfirmed = 0; // a new trial: all go (again) to it
         this.resendAll();
+        this.flushVisibility();
         if (this.phase === "stopping") this.sendStop();
         break;
       case "ack": {
         let acknowledged = 0;
+        const keys: number[] = [];
         while (this.pending.length > 0 && (this.pending[0]?.seq ?? Infinity) <= message.seq) {
-          acknowledged += this.pending.shift()?.samples.length ?? 0;
+          const batch = this.pending.shift();
+          acknowledged += batch?.samples.length ?? 0;
+          if (batch) keys.push(batch.key);
+        }
+        if (keys.length > 0) this.options.persistence?.deleteBatches(keys);
+        while (
+          this.visibilityConfirmed < this.visibilitySent &&
+          (this.visibilityBeforeSeq[this.visibilityConfirmed] ?? Infinity) <= message.seq
+        ) {
+          this.visibilityConfirmed += 1;
         }
         this.samplesAcked += acknowledged;
         this.samplesStored = message.samples;
@@ -370,9 +586,11 @@ export class PhoneSession {
       }
       case "trial_stopped":
         this.lastStopped = message;
+        this.onStopped(message);
         if (this.phase === "stopping") {
           this.phase = "none";
           this.pending.length = 0; // the trial is closed; nothing more can be stored in it
+          this.options.persistence?.clearBatches();
         }
         break;
       case "pose":
@@ -381,8 +599,13 @@ export class PhoneSession {
       case "error":
         this.onError(message);
         break;
+      case "measurement":
+        this.addMeasurement(message);
+        break;
       case "pong":
       case "phones":
+      case "correction": // the viewer draws corrections; the phone shows results and measurements
+      case "viewer_welcome":
         break;
     }
   }
@@ -400,8 +623,14 @@ export class PhoneSession {
     // Reconnected inside a trial.
     const open = welcome.trial;
     if (open === undefined || (open !== null && open.trial_id === this.trialId)) {
-      if (open) this.forgetStored(open);
+      if (open) {
+        this.forgetStored(open);
+        // Nothing is in flight on this new connection and the server holds nothing from
+        // next_seq on: the backlog can go in few, full batches (a long drop leaves hundreds).
+        this.coalesce(open.next_seq);
+      }
       this.resendAll();
+      this.flushVisibility();
       if (this.phase === "stopping") this.send(buildTrialStop());
     } else {
       // The server no longer holds our trial (it restarted, or another trial replaced it):
@@ -411,11 +640,41 @@ export class PhoneSession {
     }
   }
 
+  /**
+   * Merges the pending batches into as few as the protocol allows (1000 samples each), numbered
+   * from `firstSeq`. Only when the server has none of them stored: after welcome.trial named
+   * next_seq, or for a new trial. The server limits messages per second, so a backlog of
+   * hundreds of small batches would be refused.
+   */
+  private coalesce(firstSeq: number): void {
+    const merged: PendingBatch[] = [];
+    const gone: number[] = [];
+    for (const batch of this.pending) {
+      const last = merged[merged.length - 1];
+      if (last && last.samples.length + batch.samples.length <= MAX_SAMPLES_PER_BATCH) {
+        last.samples = last.samples.concat(batch.samples);
+        gone.push(batch.key);
+      } else {
+        merged.push({ key: batch.key, seq: 0, samples: batch.samples });
+      }
+    }
+    merged.forEach((batch, index) => (batch.seq = firstSeq + index));
+    this.pending.splice(0, this.pending.length, ...merged);
+    this.nextSeq = firstSeq + merged.length;
+    this.nextToSend = firstSeq;
+    if (gone.length > 0) this.options.persistence?.deleteBatches(gone);
+    if (merged.length > 0) this.options.persistence?.saveBatches(merged);
+  }
+
   /** The server stored the batches below next_seq; only their acks were lost. */
   private forgetStored(open: OpenTrial): void {
+    const keys: number[] = [];
     while (this.pending.length > 0 && (this.pending[0]?.seq ?? Infinity) < open.next_seq) {
-      this.samplesAcked += this.pending.shift()?.samples.length ?? 0;
+      const batch = this.pending.shift();
+      this.samplesAcked += batch?.samples.length ?? 0;
+      if (batch) keys.push(batch.key);
     }
+    if (keys.length > 0) this.options.persistence?.deleteBatches(keys);
     // Never number a new batch below what the server expects (it would be taken as a resend).
     this.nextSeq = Math.max(this.nextSeq, open.next_seq);
   }
@@ -471,6 +730,15 @@ export class PhoneSession {
   }
 
   private changed(): void {
+    const persistence = this.options.persistence;
+    if (persistence) {
+      const snapshot = this.snapshot();
+      const text = JSON.stringify(snapshot);
+      if (text !== this.lastSnapshot) {
+        this.lastSnapshot = text;
+        persistence.saveSnapshot(snapshot);
+      }
+    }
     this.options.onChange?.();
   }
 }
