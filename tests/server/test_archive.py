@@ -407,3 +407,15 @@ def test_an_import_that_fails_half_way_leaves_nothing(
             archive.import_recording(recording, name="x")
     assert calls and archive.trials() == []
     assert [p for p in archive.root.iterdir() if p.is_dir()] == []
+
+
+def test_an_id_collision_never_touches_the_existing_trial(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(archive_module.secrets, "token_hex", lambda n: "abcdef")
+    monkeypatch.setattr(archive_module, "_now_ms", lambda: 1_800_000_000_000)
+    writer = _record(archive, 2)
+    with pytest.raises(ArchiveError, match="free trial id"):
+        archive.create(phone_id="other")
+    assert len(archive.samples(writer.trial_id)) == 8
+    assert (writer.folder / META).is_file()

@@ -73,6 +73,7 @@ CALIBRATIONS = "calibrations"
 CURRENT = "current.json"
 INDEX = "index.sqlite3"
 IMPORT_BATCH = 60  # samples per stored batch when a CSV is imported
+ID_ATTEMPTS = 20  # random suffixes tried before a new trial gives up
 STATUSES = ("recording", "complete", "interrupted", "imported")
 KINDS = ("trial", "calibration", "measure")
 
@@ -625,7 +626,20 @@ class Archive:
     def create(self, **meta: Any) -> TrialWriter:
         """Open a new trial with this metadata (phone, browser, tracker, kind, name…)."""
         created = _now_ms()
-        trial_id = f"{_stamp(created)}-{secrets.token_hex(3)}"
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            for _ in range(ID_ATTEMPTS):
+                trial_id = f"{_stamp(created)}-{secrets.token_hex(3)}"
+                folder = self.folder(trial_id)
+                try:
+                    folder.mkdir()
+                    break
+                except FileExistsError:
+                    continue
+            else:
+                raise ArchiveError("could not find a free trial id")
+        except OSError as error:
+            raise ArchiveError(_storage_message("could not create the trial", error)) from error
         full = {
             **META_DEFAULTS,
             "hidden_intervals": [],
@@ -642,16 +656,15 @@ class Archive:
             "first_t": None,
             "last_t": None,
         }
-        folder = self.folder(trial_id)
         try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            folder.mkdir()
             (folder / SAMPLES).touch()
             _write_atomically(folder / META, full)
             _fsync_directory(folder)
             _fsync_directory(self.root)
-        except OSError as error:
-            shutil.rmtree(folder, ignore_errors=True)
+        except (OSError, ValueError) as error:
+            shutil.rmtree(folder, ignore_errors=True)  # this call made it: nothing else inside
+            if isinstance(error, ValueError):
+                raise ArchiveError(f"the trial metadata is not JSON: {error}") from error
             raise ArchiveError(_storage_message("could not create the trial", error)) from error
         writer = TrialWriter(self, trial_id, full, size=0)
         with self._lock:

@@ -148,6 +148,8 @@ def compute_run(archive: Archive, *, trial_id: str, tracker: str) -> dict[str, A
     except Exception as error:  # a tracker bug must not take the server down
         raise RunError(f"tracker {tracker} failed on trial {trial_id}: {error}") from error
     poses = result.trajectory
+    if not (np.all(np.isfinite(poses.position)) and np.all(np.isfinite(poses.orientation))):
+        raise RunError(f"tracker {tracker} gave non-finite poses on trial {trial_id}")
     t0 = float(recording.samples.t[0])
     truth = meta.get("truth") if isinstance(meta.get("truth"), dict) else None
     return {
@@ -164,9 +166,20 @@ def compute_run(archive: Archive, *, trial_id: str, tracker: str) -> dict[str, A
             "q": _round(poses.orientation, QUATERNION_DIGITS),
             "rest": [bool(v) for v in poses.rest],
         },
-        "segments": _segments(result, t0),
-        "figures": figures(recording, result, truth),
+        "segments": _json_safe(_segments(result, t0)),
+        "figures": _json_safe(figures(recording, result, truth)),
     }
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN and infinities (no σ, no percentage) become null, as JSON has no such numbers."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _fresh(archive: Archive, run: dict[str, Any] | None, meta: dict[str, Any]) -> bool:
