@@ -18,6 +18,9 @@ export default defineConfig({
       input: {
         viewer: page("./index.html"),
         phone: page("./phone/index.html"),
+        trials: page("./trials/index.html"),
+        trial: page("./trial/index.html"),
+        report: page("./report/index.html"),
       },
     },
   },
@@ -25,6 +28,7 @@ export default defineConfig({
     host: "127.0.0.1",
     proxy: {
       "/ws": { target: "ws://127.0.0.1:8000", ws: true },
+      "/api": { target: "http://127.0.0.1:8000" },
     },
   },
   test: {

@@ -58,10 +58,10 @@ class ReportError(ValueError):
 
 def has_truth(meta: dict[str, Any]) -> bool:
     """The trial carries ground truth: a true trajectory, or a semicircle / distance truth."""
-    if meta.get("has_truth"):
+    if meta.get("has_truth"):  # format 1 meta of an imported recording
         return True
     truth = meta.get("truth")
-    return isinstance(truth, dict) and truth.get("kind") in ("semicircle", "distance")
+    return isinstance(truth, dict) and truth.get("kind") in ("trajectory", "semicircle", "distance")
 
 
 def _searchable(meta: dict[str, Any]) -> str:
@@ -92,7 +92,9 @@ def select_trials(archive: Archive, query: str = "", ids: Sequence[str] = ()) ->
         and meta.get("samples", 0) > 0
         and all(word in _searchable(meta) for word in words)
     ]
-    chosen.sort(key=lambda meta: (meta.get("started_ms") or 0, meta["trial_id"]))
+    chosen.sort(
+        key=lambda meta: (meta.get("created_ms") or meta.get("started_ms") or 0, meta["trial_id"])
+    )
     return [meta["trial_id"] for meta in chosen[:MAX_TRIALS]]
 
 
@@ -453,19 +455,19 @@ def _html_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
     )
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    return (
+        "<table border='1' cellpadding='4' cellspacing='0'>"
+        f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    )
 
 
 def report_html(report: dict[str, Any]) -> str:
     """A self-contained HTML page: per tracker the three tables and the four figures."""
+    # No <style>: the server's Content-Security-Policy allows no inline style, so the tables
+    # are laid out with plain HTML attributes (which also survive the file being saved).
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
-        "<title>phonepose report</title><style>",
-        "body{font-family:system-ui,sans-serif;margin:1.5rem;max-width:75rem}",
-        "table{border-collapse:collapse;margin:.5rem 0 1rem}",
-        "td,th{border:1px solid #ccc;padding:.2rem .5rem;text-align:right}",
-        "td:first-child,th:first-child{text-align:left}.figs svg{margin:.25rem}",
-        "</style></head><body><h1>phonepose report</h1>",
+        "<title>phonepose report</title></head><body><h1>phonepose report</h1>",
         f"<p>Query: <code>{html.escape(report['query'] or '(all trials with truth)')}</code>; "
         f"{len(report['trial_ids'])} trials.</p><p>{html.escape(report['method'])}</p>",
     ]
@@ -535,8 +537,8 @@ def report_html(report: dict[str, Any]) -> str:
                 ],
             )
         )
-        parts.append("<div class='figs'>")
+        parts.append("<p>")
         parts += [section["figures"][figure] for figure in FIGURES]
-        parts.append("</div>")
+        parts.append("</p>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"

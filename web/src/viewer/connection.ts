@@ -1,5 +1,6 @@
 /**
- * The viewer's side of /ws/viewer: watch all phones, keep the latest list and poses, reconnect.
+ * The viewer's side of /ws/viewer: pair (a viewer token kept in localStorage), watch every phone
+ * this viewer may see, keep each phone's poses, path, corrections and plot series; reconnect.
  *
  * This is the network handler: it only stores state ({@link ViewerStore}); the render loop reads
  * it every frame.
@@ -12,12 +13,41 @@ import {
   type PoseMessage,
   type WatchMessage,
 } from "../protocol";
+import { PlaybackClock, PoseInterpolator } from "./interpolation";
+import { parseViewerExtra, seriesOf, type Correction, type Measurement, type ViewerWelcome } from "./messages";
 import { PathTrack } from "./path-track";
+import { SeriesBuffer, type PoseSeries } from "./plot-buffer";
 
 export type ViewerConnectionState = "connecting" | "open" | "reconnecting" | "closed";
 
 const RECONNECT_DELAY = 500; // ms, doubles up to MAX_RECONNECT_DELAY
 const MAX_RECONNECT_DELAY = 8000; // ms
+export const TOKEN_KEY = "phonepose.viewer_token";
+const MEASUREMENTS_KEPT = 50; // per phone
+
+/** What the viewer keeps about one phone. */
+export class PhoneLive {
+  pose: PoseMessage | null = null;
+  readonly track: PathTrack;
+  readonly interpolator = new PoseInterpolator();
+  readonly clock = new PlaybackClock();
+  readonly series = new SeriesBuffer();
+  readonly measurements: Measurement[] = [];
+  /** Index into the palette: the order in which the viewer first saw the phone. */
+  readonly colour: number;
+
+  constructor(trialId: string | null, colour: number) {
+    this.track = new PathTrack(trialId);
+    this.colour = colour;
+  }
+
+  newTrial(trialId: string | null): void {
+    this.track.reset(trialId);
+    this.interpolator.clear();
+    this.series.clear();
+    this.measurements.length = 0;
+  }
+}
 
 /** Everything the viewer knows; written by the network handler, read by the render loop. */
 export class ViewerStore {
@@ -27,10 +57,16 @@ export class ViewerStore {
   selected: string | null = null;
   /** The user clicked a phone: do not auto-choose over their choice. */
   chosenByUser = false;
+  readonly live = new Map<string, PhoneLive>();
+  /** Latest pose per phone (kept for the panel and tests). */
   readonly poses = new Map<string, PoseMessage>();
+  /** Path per phone. */
   readonly tracks = new Map<string, PathTrack>();
   /** Bumped when the phone list or the choice changes (the list is redrawn then). */
   phonesVersion = 0;
+  welcome: ViewerWelcome | null = null;
+  /** Bumped when the welcome (pair code) changes. */
+  welcomeVersion = 0;
 
   setPhones(phones: PhoneInfo[]): void {
     this.phones = phones;
@@ -56,20 +92,65 @@ export class ViewerStore {
     this.phonesVersion += 1;
   }
 
-  addPose(pose: PoseMessage): void {
-    this.poses.set(pose.phone_id, pose);
-    let track = this.tracks.get(pose.phone_id);
-    if (track === undefined) {
-      track = new PathTrack(pose.trial_id);
-      this.tracks.set(pose.phone_id, track);
-    } else if (track.trialId !== pose.trial_id) {
-      track.reset(pose.trial_id); // a new trial: a new path
+  private phone(phoneId: string, trialId: string | null): PhoneLive {
+    let live = this.live.get(phoneId);
+    if (live === undefined) {
+      live = new PhoneLive(trialId, this.live.size);
+      this.live.set(phoneId, live);
+      this.tracks.set(phoneId, live.track);
     }
-    track.append(pose.path);
+    return live;
+  }
+
+  addPose(pose: PoseMessage, series: PoseSeries | null = null): void {
+    const live = this.phone(pose.phone_id, pose.trial_id);
+    if (live.track.trialId !== pose.trial_id) live.newTrial(pose.trial_id); // a new trial: a new path
+    live.pose = pose;
+    this.poses.set(pose.phone_id, pose);
+    const restFlags = series !== null && series.rest.length === pose.path.length ? series.rest : pose.rest;
+    live.track.append(pose.path, restFlags);
+    live.interpolator.push({ t: pose.t, p: pose.p, q: pose.q });
+    live.clock.keyframe(pose.t);
+    if (series !== null) live.series.push(series);
     if (this.selected === null) {
       this.selected = pose.phone_id;
       this.phonesVersion += 1;
     }
+  }
+
+  addCorrection(correction: Correction): void {
+    const live = this.live.get(correction.phone_id);
+    if (live === undefined || live.track.trialId !== correction.trial_id) return;
+    live.track.correct(correction.from_t, correction.path);
+  }
+
+  addMeasurement(measurement: Measurement): void {
+    const live = this.live.get(measurement.phone_id);
+    if (live === undefined) return;
+    live.measurements.push(measurement);
+    if (live.measurements.length > MEASUREMENTS_KEPT) live.measurements.shift();
+  }
+
+  setWelcome(welcome: ViewerWelcome): void {
+    this.welcome = welcome;
+    this.welcomeVersion += 1;
+  }
+}
+
+/** localStorage that may be missing (private mode) or full: never throws. */
+function stored(): string | null {
+  try {
+    return localStorage.getItem(TOKEN_KEY);
+  } catch {
+    return null;
+  }
+}
+
+function store(token: string): void {
+  try {
+    localStorage.setItem(TOKEN_KEY, token);
+  } catch {
+    // not kept: the next visit gets a new pair code
   }
 }
 
@@ -81,27 +162,29 @@ export class ViewerConnection {
 
   constructor(private readonly store: ViewerStore) {}
 
+  /** /ws/viewer with ?token= (kept from the last welcome) and ?key= from the page's URL. */
+  url(): string {
+    const parameters = new URLSearchParams();
+    const token = stored();
+    if (token) parameters.set("token", token);
+    const key = new URLSearchParams(location.search).get("key");
+    if (key) parameters.set("key", key);
+    const query = parameters.toString();
+    return socketUrl("/ws/viewer") + (query ? `?${query}` : "");
+  }
+
   connect(): void {
     this.store.connection = this.attempts === 0 ? "connecting" : "reconnecting";
-    const socket = new WebSocket(socketUrl("/ws/viewer"));
+    const socket = new WebSocket(this.url());
     this.socket = socket;
     socket.addEventListener("open", () => {
       this.attempts = 0;
       this.store.connection = "open";
-      const watch: WatchMessage = { type: "watch", phone_ids: [] }; // [] = every phone
+      const watch: WatchMessage = { type: "watch", phone_ids: [] }; // [] = every phone I may see
       socket.send(JSON.stringify(watch));
     });
     socket.addEventListener("message", (event: MessageEvent) => {
-      if (typeof event.data !== "string") return;
-      const parsed = parseServerMessage(event.data);
-      if (!parsed.ok) {
-        console.warn(`phonepose viewer: ignored a server message: ${parsed.error}`);
-        return;
-      }
-      const message = parsed.message;
-      if (message.type === "phones") this.store.setPhones(message.phones);
-      else if (message.type === "pose") this.store.addPose(message);
-      else if (message.type === "error") console.warn(`phonepose viewer: ${message.message}`);
+      if (typeof event.data === "string") this.receive(event.data);
     });
     socket.addEventListener("close", () => {
       this.socket = null;
@@ -114,6 +197,41 @@ export class ViewerConnection {
       this.attempts += 1;
       this.timer = setTimeout(() => this.connect(), delay);
     });
+  }
+
+  /** One text frame from the server. */
+  receive(text: string): void {
+    let data: unknown;
+    try {
+      data = JSON.parse(text);
+    } catch {
+      console.warn("phonepose viewer: ignored a message that is not JSON");
+      return;
+    }
+    if (typeof data !== "object" || data === null || Array.isArray(data)) return;
+    const raw = data as Record<string, unknown>;
+    const extra = parseViewerExtra(raw);
+    if (extra !== null) {
+      if (extra.type === "viewer_welcome") {
+        store(extra.viewer_token);
+        this.store.setWelcome(extra);
+      } else if (extra.type === "correction") this.store.addCorrection(extra);
+      else this.store.addMeasurement(extra);
+      return;
+    }
+    if (raw["type"] === "viewer_welcome" || raw["type"] === "correction" || raw["type"] === "measurement") {
+      console.warn(`phonepose viewer: ignored a malformed ${String(raw["type"])} message`);
+      return;
+    }
+    const parsed = parseServerMessage(text);
+    if (!parsed.ok) {
+      console.warn(`phonepose viewer: ignored a server message: ${parsed.error}`);
+      return;
+    }
+    const message = parsed.message;
+    if (message.type === "phones") this.store.setPhones(message.phones);
+    else if (message.type === "pose") this.store.addPose(message, seriesOf(raw));
+    else if (message.type === "error") console.warn(`phonepose viewer: ${message.message}`);
   }
 
   dispose(): void {

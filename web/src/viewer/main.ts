@@ -1,62 +1,51 @@
 /**
- * The viewer (laptop): lists live phones and draws the chosen one's pose and path in three.js.
+ * The live viewer (laptop): pairs with phones, draws every phone it may see in its own colour
+ * (pose interpolated between updates, provisional and corrected path, rest markers), and plots
+ * the chosen phone's sensor series over the last seconds.
  *
  * Frames: the scene is the tracker's start frame, z up, metres (see scene-frame.ts, the only
  * place that maps phonepose frames onto three.js). The network handler (connection.ts) stores
- * the latest state; the requestAnimationFrame loop below reads it and allocates nothing.
+ * the latest state; the requestAnimationFrame loop below reads it.
  */
 
 import "./viewer.css";
-import {
-  AxesHelper,
-  BufferAttribute,
-  BufferGeometry,
-  Color,
-  DirectionalLight,
-  HemisphereLight,
-  Line,
-  LineBasicMaterial,
-  PerspectiveCamera,
-  Scene,
-  Vector3 as ThreeVector3,
-  WebGLRenderer,
-} from "three";
-import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { Vector3 as ThreeVector3 } from "three";
 import type { PhoneInfo, Quaternion, Vector3 } from "../protocol";
 import { ViewerConnection, ViewerStore, type ViewerConnectionState } from "./connection";
-import type { PathTrack } from "./path-track";
-import { createPhoneModel } from "./phone-model";
-import {
-  applyPoseToModel,
-  makeGroundGrid,
-  SCENE_UP,
-  useSceneUp,
-  wireQuaternion,
-  yawPitchRoll,
-} from "./scene-frame";
+import { TimePlots } from "./plots";
+import { paletteColour, SceneView, type CameraMode, type PhoneBody } from "./scene-view";
+import { wireQuaternion, yawPitchRoll } from "./scene-frame";
 
 const PANEL_INTERVAL = 100; // ms between panel updates
-const FOLLOW_RATE = 0.1; // fraction of the way the camera target moves toward the phone per frame
-const GRID_SIZE = 4; // m
-const GRID_DIVISIONS = 40; // 10 cm squares
-const WORLD_AXES_LENGTH = 0.5; // m
+const PLOT_INTERVAL = 100; // ms between plot updates
+const DEFAULT_PLOT_SECONDS = 10;
 
-/** What tests read with page.evaluate; updated in place, never replaced. */
+/** What tests read with page.evaluate (read-only: getters over the viewer's state). */
 export interface ViewerPageState {
-  connection: ViewerConnectionState;
-  phones: PhoneInfo[];
-  selected: string | null;
+  readonly connection: ViewerConnectionState;
+  readonly phones: PhoneInfo[];
+  /** phone_ids the viewer has drawn a pose of, in colour order. */
+  readonly phonesSeen: string[];
+  readonly selected: string | null;
   /** The chosen phone's latest pose: q [w, x, y, z] device → start frame, p m, t s. */
-  pose: { q: Quaternion; p: Vector3; t: number } | null;
-  /** Read back from the drawn mesh: mesh.quaternion as [w, x, y, z]. */
-  modelQuaternion: Quaternion;
+  readonly pose: { q: Quaternion; p: Vector3; t: number; rest: boolean } | null;
+  /** Read back from the drawn mesh of the chosen phone: mesh.quaternion as [w, x, y, z]. */
+  readonly modelQuaternion: Quaternion;
   /** Read back from the drawn mesh, m. */
-  modelPosition: Vector3;
-  /** m, sum of the segment lengths of the drawn path. */
-  pathLength: number;
-  /** Points in the drawn path. */
-  pathPoints: number;
-  framesRendered: number;
+  readonly modelPosition: Vector3;
+  /** s, phone time the chosen phone's model is drawn at (interpolated). */
+  readonly displayTime: number | null;
+  /** m, path length of the chosen phone's drawn path. */
+  readonly pathLength: number;
+  readonly pathPoints: number;
+  readonly corrections: number;
+  readonly restMarkers: number;
+  readonly plotPoints: number;
+  readonly cameraMode: CameraMode;
+  readonly pairCode: string | null;
+  readonly phoneUrl: string | null;
+  readonly access: string | null;
+  readonly framesRendered: number;
 }
 
 // ---------------------------------------------------------------------------- DOM
@@ -71,7 +60,14 @@ const canvasHost = element<HTMLDivElement>("scene");
 const connectionText = element("viewer-connection");
 const phoneList = element<HTMLUListElement>("phone-list");
 const emptyNote = element("no-phones");
-const followBox = element<HTMLInputElement>("follow");
+const plotHost = element<HTMLDivElement>("plots");
+const plotWindow = element<HTMLSelectElement>("plot-window");
+const pairCode = element("pair-code");
+const pairQr = element<HTMLImageElement>("pair-qr");
+const pairLink = element<HTMLAnchorElement>("pair-url");
+const accessNote = element("pair-access");
+const measurementList = element<HTMLOListElement>("measurements");
+const cameraButtons = [...document.querySelectorAll<HTMLButtonElement>("button[data-camera]")];
 const fields = {
   phone: element("phone"),
   tracker: element("tracker"),
@@ -84,6 +80,7 @@ const fields = {
   rate: element("rate"),
   latency: element("latency"),
   samples: element("samples"),
+  path: element("path-length"),
 };
 
 element("phone-url").textContent = `${location.origin}/phone/`;
@@ -92,155 +89,127 @@ element("phone-url").textContent = `${location.origin}/phone/`;
 
 const store = new ViewerStore();
 const connection = new ViewerConnection(store);
+const view = new SceneView(canvasHost);
+const bodies = new Map<string, PhoneBody>();
+const plots = new TimePlots(plotHost, "s", Math.max(200, plotHost.clientWidth));
+new ResizeObserver(() => plots.resize(Math.max(200, plotHost.clientWidth))).observe(plotHost);
 
-const state: ViewerPageState = {
-  connection: store.connection,
-  phones: [],
-  selected: null,
-  pose: null,
-  modelQuaternion: [1, 0, 0, 0],
-  modelPosition: [0, 0, 0],
-  pathLength: 0,
-  pathPoints: 0,
-  framesRendered: 0,
-};
+let framesRendered = 0;
+let displayTime: number | null = null;
+const modelQuaternion: Quaternion = [1, 0, 0, 0];
+const modelPosition: Vector3 = [0, 0, 0];
+const focus = new ThreeVector3();
+
+const state: ViewerPageState = Object.freeze({
+  get connection() {
+    return store.connection;
+  },
+  get phones() {
+    return store.phones;
+  },
+  get phonesSeen() {
+    return [...store.live.keys()];
+  },
+  get selected() {
+    return store.selected;
+  },
+  get pose() {
+    const pose = store.selected === null ? undefined : store.poses.get(store.selected);
+    return pose === undefined ? null : { q: pose.q, p: pose.p, t: pose.t, rest: pose.rest };
+  },
+  get modelQuaternion(): Quaternion {
+    return [...modelQuaternion];
+  },
+  get modelPosition(): Vector3 {
+    return [...modelPosition];
+  },
+  get displayTime() {
+    return displayTime;
+  },
+  get pathLength() {
+    return selectedLive()?.track.length ?? 0;
+  },
+  get pathPoints() {
+    return selectedLive()?.track.count ?? 0;
+  },
+  get corrections() {
+    return selectedLive()?.track.corrections ?? 0;
+  },
+  get restMarkers() {
+    return store.selected === null ? 0 : (bodies.get(store.selected)?.restMarkers ?? 0);
+  },
+  get plotPoints() {
+    return plots.points;
+  },
+  get cameraMode() {
+    return view.mode;
+  },
+  get pairCode() {
+    return store.welcome?.pair_code ?? null;
+  },
+  get phoneUrl() {
+    return store.welcome?.phone_url ?? null;
+  },
+  get access() {
+    return store.welcome?.access ?? null;
+  },
+  get framesRendered() {
+    return framesRendered;
+  },
+});
 Object.defineProperty(window, "__phonepose", { value: state, writable: false });
 
-// ---------------------------------------------------------------------------- scene (z up)
-
-const renderer = new WebGLRenderer({ antialias: true });
-renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
-canvasHost.append(renderer.domElement);
-
-const scene = new Scene();
-scene.background = new Color(0x0f1a20);
-
-const camera = new PerspectiveCamera(45, 1, 0.01, 200);
-useSceneUp(camera); // before lookAt and before OrbitControls reads camera.up
-camera.position.set(0.45, -0.6, 0.5); // m: south-east of the origin and above it
-camera.lookAt(0, 0, 0);
-
-const controls = new OrbitControls(camera, renderer.domElement);
-controls.enableDamping = true;
-controls.target.set(0, 0, 0);
-
-const sky = new HemisphereLight(0xdfefff, 0x303030, 2.0);
-sky.position.copy(SCENE_UP); // the hemisphere's "sky" is along +z
-scene.add(sky);
-const sun = new DirectionalLight(0xffffff, 2.0);
-sun.position.set(1, -1.5, 3);
-scene.add(sun);
-
-scene.add(makeGroundGrid(GRID_SIZE, GRID_DIVISIONS));
-const worldAxes = new AxesHelper(WORLD_AXES_LENGTH); // start frame: x red, y green, z (up) blue
-worldAxes.position.z = 0.001; // m: 1 mm above the grid lines it would otherwise fight with
-scene.add(worldAxes);
-
-const phoneModel = createPhoneModel();
-scene.add(phoneModel.root);
-
-const pathMaterial = new LineBasicMaterial({ color: 0xffca28 });
-const pathLine = new Line(new BufferGeometry(), pathMaterial);
-pathLine.frustumCulled = false; // the bounding sphere is not recomputed as the path grows
-scene.add(pathLine);
-
-// What the line currently draws.
-let drawnTrack: PathTrack | null = null;
-let drawnArray: Float32Array | null = null;
-let drawnCount = 0;
-
-// Scratch objects, reused every frame.
-const followTarget = new ThreeVector3();
-const followStep = new ThreeVector3();
-
-function resize(): void {
-  const width = Math.max(1, canvasHost.clientWidth);
-  const height = Math.max(1, canvasHost.clientHeight);
-  renderer.setSize(width, height, false);
-  camera.aspect = width / height;
-  camera.updateProjectionMatrix();
-}
-new ResizeObserver(resize).observe(canvasHost);
-resize();
-
-/** Point the line at the selected track's array; upload only the new points. */
-function updatePath(track: PathTrack | null): void {
-  if (track === null) {
-    if (drawnTrack !== null) {
-      pathLine.geometry.setDrawRange(0, 0);
-      drawnTrack = null;
-      drawnArray = null;
-      drawnCount = 0;
-    }
-    return;
-  }
-  if (track !== drawnTrack || track.positions !== drawnArray) {
-    // A new track or a grown array: a new GPU buffer over the same Float32Array (no copy).
-    pathLine.geometry.dispose();
-    const geometry = new BufferGeometry();
-    geometry.setAttribute("position", new BufferAttribute(track.positions, 3));
-    pathLine.geometry = geometry;
-    drawnTrack = track;
-    drawnArray = track.positions;
-    drawnCount = track.count;
-    geometry.setDrawRange(0, track.count);
-    return;
-  }
-  if (track.count < drawnCount) {
-    drawnCount = 0; // the track was reset for a new trial
-  }
-  if (track.count !== drawnCount) {
-    const position = pathLine.geometry.getAttribute("position") as BufferAttribute;
-    position.clearUpdateRanges();
-    position.addUpdateRange(drawnCount * 3, (track.count - drawnCount) * 3);
-    position.needsUpdate = true;
-    drawnCount = track.count;
-    pathLine.geometry.setDrawRange(0, drawnCount);
-  }
+function selectedLive() {
+  return store.selected === null ? undefined : store.live.get(store.selected);
 }
 
 // ---------------------------------------------------------------------------- render loop
 
 let lastPanelUpdate = 0; // ms, performance.now()
+let lastPlotUpdate = 0;
 let panelVersion = -1;
+let welcomeVersion = -1;
 
 function frame(now: number): void {
   requestAnimationFrame(frame);
-  const selected = store.selected;
-  const pose = selected === null ? undefined : store.poses.get(selected);
-  const track = selected === null ? null : (store.tracks.get(selected) ?? null);
-
-  if (pose !== undefined) {
-    applyPoseToModel(phoneModel.root, pose.q, pose.p);
-    if (followBox.checked) {
-      // Move the orbit target (and the camera with it) part of the way toward the phone.
-      followTarget.copy(phoneModel.root.position);
-      followStep.subVectors(followTarget, controls.target).multiplyScalar(FOLLOW_RATE);
-      controls.target.add(followStep);
-      camera.position.add(followStep);
+  let chosen: PhoneBody | null = null;
+  displayTime = null;
+  for (const [phoneId, live] of store.live) {
+    let body = bodies.get(phoneId);
+    if (body === undefined) {
+      body = view.addPhone(paletteColour(live.colour));
+      bodies.set(phoneId, body);
+    }
+    const t = live.clock.advance(now / 1000);
+    const pose = live.interpolator.at(t);
+    body.visible = pose !== null;
+    if (pose !== null) body.setPose(pose.q, pose.p);
+    body.updatePath(live.track);
+    if (phoneId === store.selected && pose !== null) {
+      chosen = body;
+      displayTime = t;
     }
   }
-  phoneModel.root.visible = pose !== undefined;
-  updatePath(track);
-  controls.update();
-  renderer.render(scene, camera);
-
-  state.framesRendered += 1;
-  const modelQuaternion = wireQuaternion(phoneModel.root.quaternion);
-  for (let index = 0; index < 4; index += 1) state.modelQuaternion[index] = modelQuaternion[index] ?? 0;
-  state.modelPosition[0] = phoneModel.root.position.x;
-  state.modelPosition[1] = phoneModel.root.position.y;
-  state.modelPosition[2] = phoneModel.root.position.z;
-  state.pathPoints = drawnTrack === null ? 0 : drawnCount;
-  state.pathLength = drawnTrack === null ? 0 : drawnTrack.length;
-  state.connection = store.connection;
-  state.phones = store.phones;
-  state.selected = selected;
-  state.pose = pose === undefined ? null : { q: pose.q, p: pose.p, t: pose.t };
+  if (chosen !== null) {
+    const root = chosen.model.root;
+    focus.copy(root.position);
+    const q = wireQuaternion(root.quaternion);
+    for (let index = 0; index < 4; index += 1) modelQuaternion[index] = q[index] ?? 0;
+    modelPosition[0] = root.position.x;
+    modelPosition[1] = root.position.y;
+    modelPosition[2] = root.position.z;
+  }
+  view.render(chosen === null ? null : focus);
+  framesRendered += 1;
 
   if (now - lastPanelUpdate >= PANEL_INTERVAL) {
     lastPanelUpdate = now;
     updatePanel();
+  }
+  if (now - lastPlotUpdate >= PLOT_INTERVAL) {
+    lastPlotUpdate = now;
+    const live = selectedLive();
+    plots.setData(live === undefined ? [[]] : live.series.window(Number(plotWindow.value) || DEFAULT_PLOT_SECONDS));
   }
 }
 
@@ -258,6 +227,10 @@ function phoneName(phone: PhoneInfo): string {
   return platform ? `${platform} · ${phone.phone_id.slice(0, 8)}` : phone.phone_id;
 }
 
+function hex(colour: number): string {
+  return `#${colour.toString(16).padStart(6, "0")}`;
+}
+
 function updatePhoneList(): void {
   phoneList.replaceChildren(
     ...store.phones.map((phone) => {
@@ -268,7 +241,11 @@ function updatePhoneList(): void {
       button.dataset["testid"] = "phone-item";
       button.className = phone.phone_id === store.selected ? "chosen" : "";
       button.classList.toggle("offline", !phone.connected);
-      button.textContent = `${phone.connected ? "●" : "○"} ${phoneName(phone)}`;
+      const swatch = document.createElement("span");
+      swatch.className = "swatch";
+      const live = store.live.get(phone.phone_id);
+      swatch.style.background = live === undefined ? "transparent" : hex(paletteColour(live.colour));
+      button.append(swatch, `${phone.connected ? "●" : "○"} ${phoneName(phone)}`);
       item.append(button);
       return item;
     }),
@@ -282,6 +259,44 @@ phoneList.addEventListener("click", (event) => {
   if (phoneId) store.choose(phoneId);
 });
 
+for (const button of cameraButtons) {
+  button.addEventListener("click", () => {
+    const mode = button.dataset["camera"] as CameraMode;
+    view.setMode(mode, store.selected === null ? null : focus);
+    for (const other of cameraButtons) other.classList.toggle("chosen", other === button);
+  });
+}
+
+function updatePairing(): void {
+  const welcome = store.welcome;
+  if (welcome === null) return;
+  pairCode.textContent = welcome.pair_code;
+  const url = welcome.phone_url || `${location.origin}/phone/?pair=${welcome.pair_code}`;
+  pairLink.href = url;
+  pairLink.textContent = url;
+  pairQr.src = `/api/pair/qr.svg?data=${encodeURIComponent(url)}`;
+  pairQr.hidden = false;
+  element("phone-url").textContent = url;
+  accessNote.textContent =
+    welcome.access === "all"
+      ? "This viewer sees every phone (open server or access key)."
+      : "This viewer sees only the phones paired with its code.";
+}
+
+function updateMeasurements(): void {
+  const live = selectedLive();
+  const list = live?.measurements ?? [];
+  if (measurementList.childElementCount === list.length) return;
+  measurementList.replaceChildren(
+    ...list.slice(-8).map((m) => {
+      const item = document.createElement("li");
+      const sigma = m.distance_sigma_m === null ? "" : ` ± ${(m.distance_sigma_m * 100).toFixed(1)}`;
+      item.textContent = `${(m.distance_m * 100).toFixed(1)}${sigma} cm`;
+      return item;
+    }),
+  );
+}
+
 function updatePanel(): void {
   connectionText.textContent = store.connection;
   connectionText.dataset["state"] = store.connection;
@@ -289,30 +304,40 @@ function updatePanel(): void {
     panelVersion = store.phonesVersion;
     updatePhoneList();
   }
+  if (store.welcomeVersion !== welcomeVersion) {
+    welcomeVersion = store.welcomeVersion;
+    updatePairing();
+  }
+  updateMeasurements();
   const selected = store.selected;
   const info = store.phones.find((phone) => phone.phone_id === selected);
-  const pose = selected === null ? undefined : store.poses.get(selected);
+  const live = selectedLive();
+  const pose = live?.pose ?? undefined;
   fields.phone.textContent = info ? phoneName(info) : (selected ?? "–");
   fields.tracker.textContent = pose?.tracker ?? info?.tracker ?? "–";
   fields.trial.textContent = pose?.trial_id ?? info?.trial_id ?? "–";
+  fields.rate.textContent = info?.rate_hz ? `${info.rate_hz.toFixed(1)} Hz` : "–";
   fields.samples.textContent = info ? String(info.samples) : "–";
-  const rateHz = pose?.rate_hz ?? info?.rate_hz ?? null;
-  fields.rate.textContent = rateHz === null ? "–" : `${rateHz.toFixed(1)} Hz`;
-  if (pose === undefined) {
-    for (const key of ["quaternion", "angles", "position", "velocity", "rest", "latency"] as const) {
+  if (pose === undefined || pose === null) {
+    for (const key of ["quaternion", "angles", "position", "velocity", "rest", "latency", "path"] as const) {
       fields[key].textContent = "–";
     }
     return;
   }
   const [w, x, y, z] = pose.q;
-  fields.quaternion.textContent = `w ${signed(w, 3)}  x ${signed(x, 3)}  y ${signed(y, 3)}  z ${signed(z, 3)}`;
+  fields.quaternion.textContent = `w ${signed(w, 3)} x ${signed(x, 3)} y ${signed(y, 3)} z ${signed(z, 3)}`;
   const angles = yawPitchRoll(pose.q);
-  fields.angles.textContent = `yaw ${signed(angles.yaw, 1)}°  pitch ${signed(angles.pitch, 1)}°  roll ${signed(angles.roll, 1)}°`;
+  fields.angles.textContent = `yaw ${signed(angles.yaw, 1)}° pitch ${signed(angles.pitch, 1)}° roll ${signed(angles.roll, 1)}°`;
   fields.position.textContent = `x ${signed(pose.p[0], 3)}  y ${signed(pose.p[1], 3)}  z ${signed(pose.p[2], 3)} m`;
   fields.velocity.textContent = `x ${signed(pose.v[0], 2)}  y ${signed(pose.v[1], 2)}  z ${signed(pose.v[2], 2)} m/s`;
-  fields.rest.textContent = pose.rest ? "still" : "moving";
+  fields.rest.textContent = pose.rest ? "still (zero velocity)" : "moving";
+  fields.rest.dataset["rest"] = String(pose.rest);
   // Wall-clock latency from the server receiving the batch to now (same clock when both run here).
   fields.latency.textContent = `${Math.round(Date.now() - pose.server_ms)} ms`;
+  const track = live?.track;
+  fields.path.textContent = track
+    ? `${track.length.toFixed(3)} m, ${track.count} points, ${track.corrections} corrections`
+    : "–";
 }
 
 connection.connect();

@@ -69,7 +69,8 @@ function screenTexture(): CanvasTexture {
   return texture;
 }
 
-export function createPhoneModel(): PhoneModel {
+/** body: the colour of the phone's back and sides (several phones: one colour each). */
+export function createPhoneModel(body: number = 0x263238): PhoneModel {
   const root = new Group();
   root.name = "phone";
   const parts = new Group(); // real size inside, scaled once here
@@ -77,7 +78,7 @@ export function createPhoneModel(): PhoneModel {
   root.add(parts);
 
   const bodyGeometry = new BoxGeometry(PHONE_WIDTH, PHONE_HEIGHT, PHONE_THICKNESS);
-  const bodyMaterial = new MeshStandardMaterial({ color: 0x263238, roughness: 0.5, metalness: 0.3 });
+  const bodyMaterial = new MeshStandardMaterial({ color: body, roughness: 0.5, metalness: 0.3 });
   parts.add(new Mesh(bodyGeometry, bodyMaterial));
 
   // Screen: a plane just above the +z face (PlaneGeometry faces +z, v = 1 toward +y).
