@@ -497,3 +497,27 @@ def test_many_phones_record_at_once(client: TestClient) -> None:
             s["t"] for seq in range(batches) for s in _batch(seq, 3 * seq)["samples"]
         ]
     assert client.get("/api/trials?status=complete").json()["total"] == phones
+
+
+def test_an_unusable_recordings_folder_still_serves_and_tells_the_phone(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    settings = Settings.model_validate(
+        {
+            "recordings": blocker / "recordings",  # cannot be created: its parent is a file
+            "state_dir": tmp_path / "state",
+            "web_dist": tmp_path / "no-web",
+            "https": False,
+        }
+    )
+    client = TestClient(create_app(settings))
+    assert client.get("/api/health").status_code == 200
+    assert client.get("/api/trials").json()["total"] == 0
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "p", "user_agent": "t"})
+        _receive_until(phone, "welcome")
+        phone.send_json({"type": "trial_start", "calibration_id": "none"})
+        error = _receive_until(phone, "error")
+        assert error["code"] == "storage"
+        assert error["message"].startswith("could not create the trial")
+    assert client.get("/api/health").status_code == 200

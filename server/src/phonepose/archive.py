@@ -722,7 +722,7 @@ class Archive:
                 return dict(writer.meta)
         try:
             data = _read_json(folder / META)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             raise TrialNotFound(f"no trial {trial_id}") from None
         except (OSError, ValueError) as error:
             raise ArchiveError(f"trial {trial_id} has unreadable metadata: {error}") from None
@@ -809,7 +809,11 @@ class Archive:
             raise TrialNotFound(f"no trial {trial_id}")
         last_seq = -1
         last_t: float | None = None
-        with open(path, "rb") as handle:
+        try:
+            handle = open(path, "rb")  # noqa: SIM115 - closed by the with below
+        except OSError as error:
+            raise ArchiveError(f"the samples of trial {trial_id} are unreadable: {error}") from None
+        with handle:
             for number, line in enumerate(handle):
                 if not line.endswith(b"\n"):
                     break
@@ -834,7 +838,10 @@ class Archive:
         path = self.folder(trial_id) / TRUTH
         if not path.is_file():
             return None
-        return _read_json(path)
+        try:
+            return _read_json(path)
+        except (OSError, ValueError) as error:
+            raise ArchiveError(f"the truth of trial {trial_id} is unreadable: {error}") from None
 
     # -- the canonical CSV ---------------------------------------------------------------
 
@@ -980,10 +987,10 @@ class Archive:
         path = self._result_path(trial_id, tracker, version)
         try:
             return _read_json(path)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             return None
-        except ValueError:
-            log.error("stored result %s is unreadable: it will be computed again", path)
+        except (OSError, ValueError) as error:
+            log.error("stored result %s is unreadable (%s): it will be computed again", path, error)
             return None
 
     def results(self, trial_id: str) -> list[dict[str, Any]]:
@@ -1015,9 +1022,9 @@ class Archive:
     def _current_map(self) -> dict[str, str]:
         try:
             data = _read_json(self._calibrations_folder() / CURRENT)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             return {}
-        except ValueError as error:
+        except (OSError, ValueError) as error:
             raise ArchiveError(f"the current calibrations file is unreadable: {error}") from None
         return {str(k): str(v) for k, v in data.items()}
 
@@ -1047,9 +1054,9 @@ class Archive:
         path = self._calibration_path(calibration_id)
         try:
             return _read_json(path)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             raise CalibrationNotFound(f"no calibration {calibration_id}") from None
-        except ValueError as error:
+        except (OSError, ValueError) as error:
             raise ArchiveError(f"calibration {calibration_id} is unreadable: {error}") from None
 
     def calibrations(self, device_id: str | None = None) -> list[dict[str, Any]]:
