@@ -440,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--phones", type=int, default=100, help="load: simulated phones")
     bench.add_argument("--seconds", type=float, default=10.0, help="load: s of streaming")
     bench.add_argument("--key", default=None, help="load: the access key viewers give")
+    bench.add_argument("--profile", default=None, help="load: cProfile the server into this file")
     bench.add_argument("--json", action="store_true", help="print JSON")
     schema = sub.add_parser("schema", help="print the protocol's JSON Schema")
     schema.add_argument(

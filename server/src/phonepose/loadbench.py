@@ -1,0 +1,605 @@
+"""``phonepose bench load``: many simulated phones, each with a paired viewer, on a real server.
+
+The benchmark starts ``phonepose serve`` as its own process (HTTP only, free loopback port,
+temporary archive and state folder), then runs N phones and N viewers over real WebSockets on
+127.0.0.1. Each viewer connects first and shows a pair code; its phone says hello with that code
+(so the two are paired, as a phone that scanned the viewer's QR code), starts a trial and
+streams simulated samples (:mod:`phonepose.core.simulate`, phone-grade errors) at 60 Hz, six
+samples a batch every 100 ms, phones spread evenly over the 100 ms. The viewer watches its
+phone only.
+
+What it measures, over the streaming time after a warm-up:
+
+- ``p50_ms`` / ``p99_ms``: from a batch's arrival at the server (``server_ms`` in the pose,
+  the server's clock) to the viewer's receipt of that pose (the same machine's clock);
+- ``broadcast_p50_ms`` / ``broadcast_p99_ms``: from the arrival to the phone's receipt of its
+  own pose, which the server sends just before it posts the pose to the viewers;
+- ``end_to_end_p99_ms``: from the phone's send to the viewer's receipt;
+- ``lost``: samples sent but not in the archive at the end (each phone's trial is read back
+  over REST after it stopped), and ``acked`` / ``archived`` beside ``sent``;
+- ``cpu_percent``: the server process's CPU time over the streaming time (100 = one core),
+  ``peak_rss_mb`` its peak resident memory (``VmHWM``), both from ``/proc``;
+- ``phones``: the phones that streamed to the end with every batch acknowledged and no
+  error or close from the server (``phones_requested`` is N).
+
+The load generator runs on the same cores as the server; ``client_cpu_percent`` says how much
+it took. Above 100 phones it is split over several processes so that it is not the bottleneck.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import multiprocessing
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+LOOPBACK = "127.0.0.1"
+BATCH_SAMPLES = 6  # samples per batch: 60 Hz in batches every 100 ms, as the phone page sends
+BATCH_INTERVAL_S = 0.1  # s between a phone's batches
+PHONES_PER_WORKER = 100  # phones (and their viewers) one load-generating process drives
+SERVER_START_TIMEOUT_S = 30.0
+SETUP_TIMEOUT_S = 60.0  # s for every phone and viewer to connect, pair and start its trial
+DRAIN_TIMEOUT_S = 15.0  # s after the last batch for acks and trial_stopped to arrive
+WARM_UP_S = 1.0  # s of streaming left out of the latency figures (trackers settle, caches fill)
+TRAJECTORIES = ("l_shape", "semicircle", "line_1m", "figure8_tilt", "line_30cm")
+JSON_KEYS = ("phones", "samples_per_s", "p50_ms", "p99_ms", "lost", "cpu_percent", "peak_rss_mb")
+
+
+def _now_ms() -> float:
+    return time.time() * 1000.0
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind((LOOPBACK, 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+# -- the simulated stream ------------------------------------------------------------------
+
+
+class Stream:
+    """Wire samples of one simulated phone: trajectories one after another, as long as needed."""
+
+    def __init__(self, seed: int) -> None:
+        from phonepose.core import simulate
+
+        self.rows: list[dict[str, Any]] = []
+        offset = 10.0  # s; a page's event time does not start at 0
+        for k, name in enumerate(TRAJECTORIES):
+            samples = simulate.simulate(name, seed=seed * 10 + k).samples
+            t = samples.t - samples.t[0] + offset
+            for i in range(len(t)):
+                row: dict[str, Any] = {
+                    "t": round(float(t[i]), 6),
+                    "a": [round(float(v), 4) for v in samples.accelerometer[i]],
+                    "w": [round(float(v), 5) for v in samples.gyroscope[i]],
+                }
+                q = samples.os_orientation[i]
+                if np.all(np.isfinite(q)):
+                    row["q"] = [float(v) for v in q / np.linalg.norm(q)]
+                self.rows.append(row)
+            offset = float(t[-1]) + 1.0 / 60.0
+        self.period = offset - 10.0  # s of samples before the stream starts over
+
+    def batch(self, seq: int) -> list[dict[str, Any]]:
+        out = []
+        n = len(self.rows)
+        for index in range(seq * BATCH_SAMPLES, (seq + 1) * BATCH_SAMPLES):
+            cycle, i = divmod(index, n)
+            row = self.rows[i]
+            out.append({**row, "t": round(row["t"] + cycle * self.period, 6)} if cycle else row)
+        return out
+
+
+# -- one phone and its viewer --------------------------------------------------------------
+
+
+@dataclass
+class PhoneRun:
+    index: int
+    phone_id: str
+    trial_id: str | None = None
+    sent: int = 0  # samples
+    acked: int = 0  # samples, the last ack's count
+    batches_sent: int = 0
+    acked_seq: int = -1
+    stopped_samples: int | None = None
+    send_ms: dict[int, float] = field(default_factory=dict)  # seq → client clock at send
+    broadcast_ms: list[float] = field(default_factory=list)
+    viewer_ms: list[float] = field(default_factory=list)
+    end_to_end_ms: list[float] = field(default_factory=list)
+    viewer_poses: int = 0
+    errors: Counter[str] = field(default_factory=Counter)
+    closed_by_server: str | None = None
+    warm_until_ms: float = 0.0
+
+
+async def _receive_type(ws: Any, kind: str, timeout: float) -> dict[str, Any]:
+    async def wait() -> dict[str, Any]:
+        while True:
+            message: dict[str, Any] = json.loads(await ws.recv())
+            if message.get("type") == kind:
+                return message
+            if message.get("type") == "error":
+                raise RuntimeError(f"server refused: {message}")
+
+    return await asyncio.wait_for(wait(), timeout)
+
+
+def _connect(url: str) -> Any:
+    from websockets.asyncio.client import connect
+
+    # No proxy (loopback only), no keepalive pings: a browser sends none either.
+    return connect(url, proxy=None, ping_interval=None, open_timeout=SETUP_TIMEOUT_S)
+
+
+async def _viewer_loop(ws: Any, run: PhoneRun, stop: asyncio.Event) -> None:
+    with contextlib.suppress(Exception):
+        async for text in ws:
+            now = _now_ms()
+            message = json.loads(text)
+            if message.get("type") != "pose" or message.get("phone_id") != run.phone_id:
+                continue
+            run.viewer_poses += 1
+            sent = run.send_ms.get(message["seq"])
+            if sent is None or sent < run.warm_until_ms:
+                continue
+            run.viewer_ms.append(now - message["server_ms"])
+            run.end_to_end_ms.append(now - sent)
+            if stop.is_set():
+                return
+
+
+async def _phone_loop(ws: Any, run: PhoneRun, stopped: asyncio.Event) -> None:
+    try:
+        async for text in ws:
+            now = _now_ms()
+            message = json.loads(text)
+            kind = message.get("type")
+            if kind == "ack":
+                run.acked = max(run.acked, int(message["samples"]))
+                run.acked_seq = max(run.acked_seq, int(message["seq"]))
+            elif kind == "pose":
+                sent = run.send_ms.get(message["seq"])
+                if sent is not None and sent >= run.warm_until_ms:
+                    run.broadcast_ms.append(now - message["server_ms"])
+            elif kind == "error":
+                run.errors[str(message.get("code"))] += 1
+            elif kind == "trial_stopped":
+                run.stopped_samples = int(message.get("samples", 0))
+                stopped.set()
+    except Exception as error:
+        code = getattr(getattr(error, "rcvd", None), "code", None)
+        if code not in (None, 1000):
+            run.closed_by_server = f"{code} {getattr(error.rcvd, 'reason', '')}".strip()  # type: ignore[attr-defined]
+    finally:
+        stopped.set()
+
+
+async def _one(
+    run: PhoneRun,
+    base_url: str,
+    key: str | None,
+    stream: Stream,
+    start_at: float,
+    seconds: float,
+    phase: float,
+    ready: asyncio.Event,
+) -> None:
+    ws_url = base_url.replace("http://", "ws://")
+    query = f"?key={key}" if key else ""
+    async with _connect(f"{ws_url}/ws/viewer{query}") as viewer:
+        welcome = await _receive_type(viewer, "viewer_welcome", SETUP_TIMEOUT_S)
+        async with _connect(f"{ws_url}/ws/phone") as phone:
+            hello = {
+                "type": "hello",
+                "protocol": 1,
+                "device_id": run.phone_id,
+                "user_agent": "phonepose bench load",
+                "label": f"bench {run.index}",
+                "pair": welcome["pair_code"],
+            }
+            await phone.send(json.dumps(hello))
+            await _receive_type(phone, "welcome", SETUP_TIMEOUT_S)
+            await viewer.send(json.dumps({"type": "watch", "phone_ids": [run.phone_id]}))
+            start = {"type": "trial_start", "name": f"bench load {run.index}", "kind": "trial"}
+            await phone.send(json.dumps(start))
+            run.trial_id = (await _receive_type(phone, "trial_started", SETUP_TIMEOUT_S))[
+                "trial_id"
+            ]
+            ready.set()
+            stopped = asyncio.Event()
+            stop_viewer = asyncio.Event()
+            receiving = asyncio.create_task(_phone_loop(phone, run, stopped))
+            watching = asyncio.create_task(_viewer_loop(viewer, run, stop_viewer))
+            loop = asyncio.get_running_loop()
+            begin = loop.time() + max(0.0, start_at - time.time()) + phase
+            end = begin + seconds
+            run.warm_until_ms = (time.time() + (begin - loop.time()) + WARM_UP_S) * 1000.0
+            await asyncio.sleep(max(0.0, begin - loop.time()))
+            seq = 0
+            tick = begin
+            while tick < end and not stopped.is_set():
+                samples = stream.batch(seq)
+                run.send_ms[seq] = _now_ms()
+                await phone.send(json.dumps({"type": "batch", "seq": seq, "samples": samples}))
+                run.sent += len(samples)
+                run.batches_sent += 1
+                seq += 1
+                tick += BATCH_INTERVAL_S
+                await asyncio.sleep(max(0.0, tick - loop.time()))
+            deadline = loop.time() + DRAIN_TIMEOUT_S
+            while run.acked_seq < seq - 1 and loop.time() < deadline and not stopped.is_set():
+                await asyncio.sleep(0.05)
+            if not stopped.is_set():
+                await phone.send(json.dumps({"type": "trial_stop"}))
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stopped.wait(), DRAIN_TIMEOUT_S)
+            stop_viewer.set()
+            receiving.cancel()
+            watching.cancel()
+            for task in (receiving, watching):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+
+
+async def _drive(
+    indices: list[int], base_url: str, key: str | None, seconds: float, start_at: float, n: int
+) -> list[PhoneRun]:
+    streams = [Stream(seed) for seed in range(3)]
+    runs = [PhoneRun(index=i, phone_id=f"bench-{i:04d}") for i in indices]
+    readies = [asyncio.Event() for _ in runs]
+    tasks = [
+        asyncio.create_task(
+            _one(
+                run,
+                base_url,
+                key,
+                streams[run.index % len(streams)],
+                start_at,
+                seconds,
+                BATCH_INTERVAL_S * run.index / n,
+                ready,
+            )
+        )
+        for run, ready in zip(runs, readies, strict=True)
+    ]
+    results = await asyncio.gather(*tasks, return_exceptions=True)
+    for run, result in zip(runs, results, strict=True):
+        if isinstance(result, BaseException):
+            run.errors[f"client: {type(result).__name__}: {result}"[:120]] += 1
+    return runs
+
+
+def _worker(job: dict[str, Any]) -> dict[str, Any]:
+    """One load-generating process: drives its share of phones; returns raw figures."""
+    cpu0 = time.process_time()
+    runs = asyncio.run(
+        _drive(job["indices"], job["url"], job["key"], job["seconds"], job["start_at"], job["n"])
+    )
+    return {
+        "runs": [_run_to_json(run) for run in runs],
+        "cpu_s": time.process_time() - cpu0,
+    }
+
+
+def _run_to_json(run: PhoneRun) -> dict[str, Any]:
+    return {
+        "index": run.index,
+        "phone_id": run.phone_id,
+        "trial_id": run.trial_id,
+        "sent": run.sent,
+        "acked": run.acked,
+        "batches_sent": run.batches_sent,
+        "acked_seq": run.acked_seq,
+        "stopped_samples": run.stopped_samples,
+        "broadcast_ms": run.broadcast_ms,
+        "viewer_ms": run.viewer_ms,
+        "end_to_end_ms": run.end_to_end_ms,
+        "viewer_poses": run.viewer_poses,
+        "errors": dict(run.errors),
+        "closed_by_server": run.closed_by_server,
+    }
+
+
+# -- the server process --------------------------------------------------------------------
+
+
+@dataclass
+class ServerProcess:
+    process: subprocess.Popen[bytes]
+    url: str
+    log: Path
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+
+def _opener() -> urllib.request.OpenerDirector:
+    return urllib.request.build_opener(urllib.request.ProxyHandler({}))
+
+
+def _get_json(url: str, key: str | None = None) -> Any:
+    request = urllib.request.Request(url, headers={"X-Phonepose-Key": key} if key else {})
+    with _opener().open(request, timeout=10) as response:
+        return json.load(response)
+
+
+def start_server(
+    root: Path, phones: int, key: str | None, extra: list[str], profile: Path | None = None
+) -> ServerProcess:
+    port = free_port()
+    profiler = ["-m", "cProfile", "-o", str(profile)] if profile else []
+    command = [
+        sys.executable,
+        *profiler,
+        "-m",
+        "phonepose.cli",
+        "serve",
+        "--http-host",
+        LOOPBACK,
+        "--http-port",
+        str(port),
+        "--no-https",
+        "--recordings",
+        str(root / "recordings"),
+        "--state-dir",
+        str(root / "state"),
+        "--log-level",
+        "warning",
+        # One machine plays every phone and viewer: the per-address limit must let it.
+        "--max-connections-per-client",
+        str(2 * phones + 16),
+        "--max-phones",
+        str(max(250, phones)),
+        *extra,
+    ]
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("PHONEPOSE_")}
+    if key:
+        environment["PHONEPOSE_ACCESS_KEY"] = key
+    log = root / "server.log"
+    with log.open("wb") as out:
+        process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env=environment)
+    url = f"http://{LOOPBACK}:{port}"
+    deadline = time.monotonic() + SERVER_START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"the server exited ({process.returncode}):\n{log.read_text()}")
+        try:
+            if _get_json(url + "/api/health")["status"] == "ok":
+                return ServerProcess(process, url, log)
+        except OSError:
+            time.sleep(0.1)
+    process.kill()
+    raise RuntimeError(f"the server did not answer on {url} within {SERVER_START_TIMEOUT_S} s")
+
+
+def stop_server(server: ServerProcess) -> None:
+    server.process.send_signal(signal.SIGINT)
+    try:
+        server.process.wait(10)
+    except subprocess.TimeoutExpired:
+        server.process.kill()
+        server.process.wait()
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (s), from /proc/<pid>/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15 of stat)
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def peak_rss_mb(pid: int) -> float:
+    """Peak resident memory (MiB) of a process, VmHWM from /proc/<pid>/status."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+# -- the run -------------------------------------------------------------------------------
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    return round(float(np.percentile(np.asarray(values), q)), 2)
+
+
+def run(
+    phones: int,
+    seconds: float,
+    *,
+    key: str | None = None,
+    workers: int | None = None,
+    server_args: list[str] | None = None,
+    profile: Path | None = None,
+) -> dict[str, Any]:
+    """Start a server, drive ``phones`` phones and viewers for ``seconds``; the figures."""
+    if phones < 1 or seconds <= 0:
+        raise ValueError("need at least one phone and a positive duration")
+    count = workers or max(1, math.ceil(phones / PHONES_PER_WORKER))
+    shares = [list(range(phones))[k::count] for k in range(count)]
+    with tempfile.TemporaryDirectory(prefix="phonepose-load-") as folder:
+        server = start_server(Path(folder), phones, key, server_args or [], profile)
+        try:
+            setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03)
+            start_at = time.time() + setup_s + (1.5 if count > 1 else 0.0)
+            jobs = [
+                {
+                    "indices": share,
+                    "url": server.url,
+                    "key": key,
+                    "seconds": seconds,
+                    "start_at": start_at,
+                    "n": phones,
+                }
+                for share in shares
+            ]
+            cpu_before: list[float] = []
+
+            async def sample_cpu() -> None:
+                await asyncio.sleep(max(0.0, start_at - time.time()))
+                cpu_before.append(cpu_seconds(server.pid))
+                cpu_before.append(time.monotonic())
+
+            if count == 1:
+
+                async def alone() -> list[dict[str, Any]]:
+                    cpu0 = time.process_time()
+                    sampler = asyncio.create_task(sample_cpu())
+                    runs = await _drive(shares[0], server.url, key, seconds, start_at, phones)
+                    await sampler
+                    return [
+                        {
+                            "runs": [_run_to_json(r) for r in runs],
+                            "cpu_s": time.process_time() - cpu0,
+                        }
+                    ]
+
+                results = asyncio.run(alone())
+            else:
+                context = multiprocessing.get_context("spawn")
+                with context.Pool(count) as pool:
+                    pending = pool.map_async(_worker, jobs)
+                    asyncio.run(sample_cpu())
+                    results = pending.get(timeout=seconds + SETUP_TIMEOUT_S + 4 * DRAIN_TIMEOUT_S)
+            streaming_end = time.monotonic()
+            cpu_after = cpu_seconds(server.pid)
+            peak = peak_rss_mb(server.pid)
+            runs = [r for result in results for r in result["runs"]]
+            archived = _archived(server.url, key, runs)
+        finally:
+            stop_server(server)
+        wall = max(streaming_end - cpu_before[1], 1e-9) if len(cpu_before) == 2 else float("nan")
+        server_cpu = (cpu_after - cpu_before[0]) / wall * 100 if len(cpu_before) == 2 else None
+        client_cpu = sum(r["cpu_s"] for r in results) / wall * 100
+        return _figures(phones, seconds, runs, archived, server_cpu, client_cpu, peak, count, wall)
+
+
+def _archived(url: str, key: str | None, runs: list[dict[str, Any]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in runs:
+        if r["trial_id"] is None:
+            continue
+        try:
+            out[r["trial_id"]] = int(_get_json(f"{url}/api/trials/{r['trial_id']}", key)["samples"])
+        except (OSError, KeyError, ValueError):
+            out[r["trial_id"]] = 0
+    return out
+
+
+def _figures(
+    phones: int,
+    seconds: float,
+    runs: list[dict[str, Any]],
+    archived: dict[str, int],
+    server_cpu: float | None,
+    client_cpu: float,
+    peak: float,
+    workers: int,
+    wall: float,
+) -> dict[str, Any]:
+    viewer = [v for r in runs for v in r["viewer_ms"]]
+    broadcast = [v for r in runs for v in r["broadcast_ms"]]
+    end_to_end = [v for r in runs for v in r["end_to_end_ms"]]
+    sent = sum(r["sent"] for r in runs)
+    acked = sum(r["acked"] for r in runs)
+    stored = sum(archived.get(r["trial_id"] or "", 0) for r in runs)
+    errors: Counter[str] = Counter()
+    for r in runs:
+        errors.update(r["errors"])
+        if r["closed_by_server"]:
+            errors[f"closed {r['closed_by_server']}"] += 1
+    sustained = sum(
+        1
+        for r in runs
+        if r["trial_id"] is not None
+        and not r["errors"]
+        and not r["closed_by_server"]
+        and r["acked_seq"] == r["batches_sent"] - 1
+        and archived.get(r["trial_id"], -1) == r["sent"]
+    )
+    return {
+        "phones": sustained,
+        "phones_requested": phones,
+        "seconds": seconds,
+        "samples_per_s": round(sent / wall, 1),
+        "p50_ms": _percentile(viewer, 50),
+        "p99_ms": _percentile(viewer, 99),
+        "broadcast_p50_ms": _percentile(broadcast, 50),
+        "broadcast_p99_ms": _percentile(broadcast, 99),
+        "end_to_end_p99_ms": _percentile(end_to_end, 99),
+        "lost": sent - stored,
+        "sent": sent,
+        "acked": acked,
+        "archived": stored,
+        "viewer_poses": sum(r["viewer_poses"] for r in runs),
+        "batches": sum(r["batches_sent"] for r in runs),
+        "errors": dict(errors),
+        "cpu_percent": None if server_cpu is None else round(server_cpu, 1),
+        "peak_rss_mb": round(peak, 1),
+        "client_cpu_percent": round(client_cpu, 1),
+        "client_processes": workers,
+        "cores": os.cpu_count(),
+    }
+
+
+def _text(result: dict[str, Any]) -> str:
+    return "\n".join(
+        [
+            f"phones sustained     {result['phones']} of {result['phones_requested']}"
+            f" for {result['seconds']:g} s",
+            f"samples/s            {result['samples_per_s']:,.0f}",
+            f"arrival → viewer     p50 {result['p50_ms']} ms, p99 {result['p99_ms']} ms",
+            f"arrival → broadcast  p50 {result['broadcast_p50_ms']} ms, "
+            f"p99 {result['broadcast_p99_ms']} ms",
+            f"phone send → viewer  p99 {result['end_to_end_p99_ms']} ms",
+            f"lost samples         {result['lost']} (sent {result['sent']}, acked "
+            f"{result['acked']}, archived {result['archived']})",
+            f"server CPU           {result['cpu_percent']} % of one core, peak RSS "
+            f"{result['peak_rss_mb']} MiB",
+            f"load generator CPU   {result['client_cpu_percent']} % of one core in "
+            f"{result['client_processes']} process(es); {result['cores']} cores",
+            f"errors               {result['errors'] or 'none'}",
+        ]
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """``phonepose bench load``: prints the figures (``--json``: one JSON object)."""
+    if args.phones < 1 or args.seconds <= 0:
+        sys.stderr.write("phonepose: bench load needs --phones >= 1 and --seconds > 0\n")
+        return 2
+    profile = getattr(args, "profile", None)
+    result = run(
+        args.phones,
+        args.seconds,
+        key=getattr(args, "key", None),
+        profile=Path(profile).resolve() if profile else None,
+    )
+    if args.json:
+        sys.stdout.write(json.dumps(result, indent=2, allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(_text(result) + "\n")
+    return 0
