@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from phonepose import archive as archive_module
@@ -419,3 +420,15 @@ def test_an_id_collision_never_touches_the_existing_trial(
         archive.create(phone_id="other")
     assert len(archive.samples(writer.trial_id)) == 8
     assert (writer.folder / META).is_file()
+
+
+def test_metadata_with_nan_and_numpy_values_is_stored_as_plain_json(archive: Archive) -> None:
+    writer = _record(archive, 1)
+    writer.update_meta(result={"error_m": float("nan"), "p": np.array([1.0, np.inf])})
+    writer.close(final=np.float64(1.5), rest=np.bool_(True))
+    stored = json.loads((writer.folder / META).read_text())
+    assert stored["result"] == {"error_m": None, "p": [1.0, None]}
+    assert stored["final"] == 1.5 and stored["rest"] is True
+    [listed], _ = archive.search(Query())
+    json.dumps(listed, allow_nan=False)
+    assert listed["result"] == stored["result"]

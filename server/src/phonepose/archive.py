@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from phonepose.archive_index import Index, Query
+from phonepose.archive_index import Index, Query, json_safe
 from phonepose.canonical_csv import write_csv
 from phonepose.core.quaternion import Array
 from phonepose.core.samples import Recording, Samples, Truth
@@ -135,11 +135,13 @@ def _storage_message(what: str, error: OSError) -> str:
 
 
 def _write_atomically(path: Path, data: dict[str, Any]) -> None:
-    """Write JSON beside ``path``, fsync, rename over it: readers see the old or the new file."""
+    """Write JSON beside ``path``, fsync, rename over it: readers see the old or the new file.
+    Non-finite numbers are written as null (JSON has none)."""
     temporary = path.with_name(path.name + ".tmp")
+    text = json.dumps(json_safe(data), indent=2, sort_keys=True, allow_nan=False)
     try:
         with open(temporary, "w", encoding="utf-8") as handle:
-            json.dump(data, handle, indent=2, sort_keys=True, allow_nan=False)
+            handle.write(text)
             handle.write("\n")
             handle.flush()
             os.fsync(handle.fileno())
@@ -377,7 +379,7 @@ class TrialWriter:
         for key in ("trial_id", "format_version"):
             if key in fields and fields[key] != self.meta.get(key):
                 raise ValueError(f"{key} cannot change")
-        self.meta.update(fields)
+        self.meta.update(json_safe(fields))
         self._save()
 
     def close(self, *, status: str = "complete", **fields: Any) -> dict[str, Any]:
@@ -389,7 +391,7 @@ class TrialWriter:
             self._descriptor = None
         self._closed = True
         self.archive._forget(self)
-        self.meta.update(fields)
+        self.meta.update(json_safe(fields))
         self.meta["status"] = status
         self.meta["stopped_ms"] = _now_ms()
         self.meta["bytes"] = self._size
@@ -640,7 +642,7 @@ class Archive:
                 raise ArchiveError("could not find a free trial id")
         except OSError as error:
             raise ArchiveError(_storage_message("could not create the trial", error)) from error
-        full = {
+        full: dict[str, Any] = {
             **META_DEFAULTS,
             "hidden_intervals": [],
             "tags": [],
@@ -656,6 +658,7 @@ class Archive:
             "first_t": None,
             "last_t": None,
         }
+        full = json_safe(full)
         try:
             (folder / SAMPLES).touch()
             _write_atomically(folder / META, full)
@@ -742,7 +745,7 @@ class Archive:
                 writer.update_meta(**fields)
                 return dict(writer.meta)
             meta = self.meta(trial_id)
-            meta.update(fields)
+            meta.update(json_safe(fields))
             try:
                 _write_atomically(self.folder(trial_id) / META, meta)
             except OSError as error:

@@ -8,12 +8,15 @@ archive reindex``). Only :mod:`phonepose.archive` uses it.
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 INDEX_SCHEMA = 1  # PRAGMA user_version; another value means: rebuild
 
@@ -91,6 +94,22 @@ class Query:
         return True
 
 
+def json_safe(value: Any) -> Any:
+    """The value as plain JSON: NaN and infinities become null, numpy arrays and scalars
+    lists and numbers, tuples lists."""
+    if isinstance(value, float):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        return json_safe(value.item())
+    return value
+
+
 def has_truth(meta: dict[str, Any]) -> bool:
     return meta.get("truth") is not None
 
@@ -123,7 +142,7 @@ def _row(meta: dict[str, Any]) -> tuple[Any, ...]:
         meta.get("calibration_id"),
         " ".join(str(tag) for tag in meta.get("tags") or []),
         int(meta.get("format_version") or 1),
-        json.dumps(meta, sort_keys=True, allow_nan=False),
+        json.dumps(json_safe(meta), sort_keys=True, allow_nan=False),
     )
 
 

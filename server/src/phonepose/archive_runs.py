@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from phonepose.archive import Archive, ArchiveError, CalibrationNotFound
+from phonepose.archive import Archive, ArchiveError, CalibrationNotFound, json_safe
 from phonepose.bench import per_axis_percent_error, truth_in_start_frame
 from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration
@@ -166,20 +166,9 @@ def compute_run(archive: Archive, *, trial_id: str, tracker: str) -> dict[str, A
             "q": _round(poses.orientation, QUATERNION_DIGITS),
             "rest": [bool(v) for v in poses.rest],
         },
-        "segments": _json_safe(_segments(result, t0)),
-        "figures": _json_safe(figures(recording, result, truth)),
+        "segments": json_safe(_segments(result, t0)),
+        "figures": json_safe(figures(recording, result, truth)),
     }
-
-
-def _json_safe(value: Any) -> Any:
-    """NaN and infinities (no σ, no percentage) become null, as JSON has no such numbers."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 def _fresh(archive: Archive, run: dict[str, Any] | None, meta: dict[str, Any]) -> bool:
