@@ -771,6 +771,10 @@ function renderCalibration(): void {
       : "no calibration";
   const active = w.phase === "pose" || w.phase === "offer_six" || w.phase === "fitting";
   ui.wizard.hidden = !active;
+  // While the wizard runs it has the screen: the rest of the panel would push it off a phone.
+  ui.calibrationCurrent.hidden = active;
+  ui.useCalibration.parentElement?.toggleAttribute("hidden", active);
+  ui.calibrate.parentElement?.toggleAttribute("hidden", active);
   ui.wizard.dataset["phase"] = w.phase;
   ui.choose.hidden = active;
   if (active) ui.choices.hidden = true;
@@ -962,6 +966,8 @@ async function restoreBacklog(): Promise<void> {
 
 registerServiceWorker();
 void probeServer();
-void restoreBacklog();
+// Connect at once (the server says which calibration is current); a trial left open by the last
+// page is taken back first, so its hello names it.
+void restoreBacklog().finally(() => session.open());
 window.setInterval(render, DISPLAY_INTERVAL);
 render();

@@ -52,8 +52,8 @@ function standing(degrees: number): string {
 /** Lying flat: the front (or back) view squashed as if seen from above at a slant. */
 function lying(face: "up" | "down"): string {
   return `${table(128)}
-    <g transform="translate(120 108) scale(1 0.42) rotate(-62)">${face === "up" ? front() : back()}</g>
-    ${arrowUp(200, 92)}`;
+    <g transform="translate(112 100) scale(1.5 0.62) rotate(-62)">${face === "up" ? front() : back()}</g>
+    ${arrowUp(212, 80)}`;
 }
 
 const DRAWINGS: Record<PoseName, () => string> = {

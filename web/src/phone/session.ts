@@ -268,6 +268,13 @@ export class PhoneSession {
     this.changed();
   }
 
+  /** Connects without starting a trial (the page shows the server's state at once). */
+  open(): void {
+    if (this.protocolRefused) return;
+    this.wanted = true;
+    if (this.transport === null && this.reconnectTimer === null) this.connect();
+  }
+
   /** Ends the trial: trial_stop follows the batches already made. */
   stop(): void {
     if (this.phase === "none" || this.phase === "stopping") return;

@@ -173,7 +173,7 @@ export class CalibrationWizard {
     const elapsed = sample.t - this.holdStart;
     this.state.progress = Math.min(1, elapsed / this.state.holdSeconds);
     const left = Math.max(0, this.state.holdSeconds - elapsed);
-    this.state.hint = `Hold still: ${left.toFixed(0)} s left.`;
+    this.state.hint = `Hold still: ${Math.ceil(left)} s left.`;
     if (elapsed >= this.state.holdSeconds) this.completePose(sample.t);
   }
 

@@ -1,0 +1,597 @@
+"""End to end, the phone app as a person uses it: real server, headless Chromium at phone size,
+CDP virtual sensors (real, trusted motion events), and the archive afterwards.
+
+Covered: the calibration wizard (a wrong pose refused with a hint, then corrected; the six-face
+extension; the server's fit shown and stored; choosing a calibration again), a trial with ground
+truth and a scripted 1 m move, the tape measure (one reading per move), visibility marks, a
+30 s network drop with a page reload in the middle (IndexedDB backlog, service worker), a
+server restart with a reload, and the PWA (manifest, service worker, offline start).
+
+Frames: the scripted orientation is device → earth; the phone starts flat, face up, so the
+earth frame is the tracker's start frame and a move along the device's x is a move along x.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.sync_api import Browser, BrowserContext, Page, ViewportSize, expect
+
+from .support import (
+    GRAVITY,
+    ConsoleErrors,
+    MotionState,
+    Quaternion,
+    Server,
+    Vector,
+    VirtualSensors,
+    axis_angle,
+    get_json,
+    get_text,
+    multiply,
+    running_server,
+    save_screenshot,
+    wait_for,
+)
+
+pytestmark = pytest.mark.browser
+
+PORTRAIT: ViewportSize = {"width": 360, "height": 640}  # px, the smallest phone the app supports
+LANDSCAPE: ViewportSize = {"width": 640, "height": 360}
+RATE_HZ = 60.0  # readings pushed per second
+HOLD_S = 3  # s per calibration pose (?hold=3); the server keeps a pose still for >= 2 s
+ACK_TIMEOUT = 10.0  # s for the first acknowledgements
+STOP_TIMEOUT = 20.0  # s for every batch acknowledged and the trial closed
+CATCH_UP_TIMEOUT = 40.0  # s for a backlog to go after the network is back (reconnect backoff ≤ 8 s)
+
+X_AXIS: Vector = (1.0, 0.0, 0.0)
+Y_AXIS: Vector = (0.0, 1.0, 0.0)
+QUARTER = math.pi / 2
+
+# Device → earth orientation of each calibration pose. At rest the accelerometer reads
+# R(q)ᵀ·(0, 0, g): the device axis that points up reads +g.
+POSE_ORIENTATION: dict[str, Quaternion] = {
+    "face_up": (1.0, 0.0, 0.0, 0.0),  # +z up
+    "bottom_edge": axis_angle(X_AXIS, QUARTER),  # +y up
+    "left_edge": axis_angle(Y_AXIS, -QUARTER),  # +x up: the right edge up
+    "face_down": axis_angle(X_AXIS, math.pi),  # -z up
+    "top_edge": axis_angle(X_AXIS, -QUARTER),  # -y up
+    "right_edge": axis_angle(Y_AXIS, QUARTER),  # -x up
+}
+POSE_ORIENTATION["face_up_again"] = POSE_ORIENTATION["face_up"]
+
+
+# -- quaternions -------------------------------------------------------------------------------
+
+
+def conjugate(q: Quaternion) -> Quaternion:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def rotate(q: Quaternion, v: Vector) -> Vector:
+    """q ⊗ v ⊗ q*: v rotated by q."""
+    w, x, y, z = multiply(multiply(q, (0.0, *v)), conjugate(q))
+    del w
+    return (x, y, z)
+
+
+def resting_reading(q: Quaternion) -> Vector:
+    """m/s², what the accelerometer reads at rest in orientation q (device → earth)."""
+    return rotate(conjugate(q), (0.0, 0.0, GRAVITY))
+
+
+def still(q: Quaternion) -> MotionState:
+    return MotionState(orientation=q, accelerometer=resting_reading(q))
+
+
+# -- scripted motion ---------------------------------------------------------------------------
+
+
+class Script:
+    """Pushes readings at RATE_HZ on the wall clock, from the current orientation on."""
+
+    def __init__(self, sensors: VirtualSensors, start: Quaternion) -> None:
+        self.sensors = sensors
+        self.q = start
+
+    def run(self, seconds: float, state: Callable[[float], MotionState]) -> None:
+        began = time.monotonic()
+        tick = 1.0 / RATE_HZ
+        next_tick = began
+        while (now := time.monotonic() - began) < seconds:
+            self.sensors.set(state(now))
+            next_tick += tick
+            time.sleep(max(0.0, next_tick - time.monotonic()))
+        self.sensors.set(state(seconds))
+
+    def hold(self, seconds: float) -> None:
+        q = self.q
+        self.run(seconds, lambda _: still(q))
+
+    def hold_until(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        """Keep still (readings keep flowing) until condition() holds."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            self.hold(0.2)
+
+    def turn_to(self, target: Quaternion, seconds: float = 1.0) -> None:
+        """A steady rotation about one body axis from the current orientation to target."""
+        start = self.q
+        relative = multiply(conjugate(start), target)  # body frame
+        if relative[0] < 0:
+            relative = (-relative[0], -relative[1], -relative[2], -relative[3])
+        angle = 2 * math.acos(min(1.0, relative[0]))
+        s = math.sin(angle / 2)
+        axis: Vector = (
+            (relative[1] / s, relative[2] / s, relative[3] / s) if s > 1e-9 else X_AXIS
+        )
+        rate = angle / seconds  # rad/s
+
+        def state(t: float) -> MotionState:
+            q = multiply(start, axis_angle(axis, rate * min(t, seconds)))
+            gyro: Vector = (axis[0] * rate, axis[1] * rate, axis[2] * rate)
+            return MotionState(
+                orientation=q,
+                gyroscope=gyro if t < seconds else (0.0, 0.0, 0.0),
+                accelerometer=resting_reading(q),
+            )
+
+        self.run(seconds, state)
+        self.q = target
+
+    def slide_x(self, distance: float, seconds: float) -> None:
+        """Face up, a rest-to-rest move of ``distance`` m along x (velocity a raised cosine)."""
+        peak = 2 * math.pi * distance / seconds**2  # m/s²
+
+        def state(t: float) -> MotionState:
+            a = peak * math.sin(2 * math.pi * t / seconds) if t < seconds else 0.0
+            return MotionState(
+                orientation=(1.0, 0.0, 0.0, 0.0),
+                accelerometer=(a, 0.0, GRAVITY),
+                linear_acceleration=(a, 0.0, 0.0),
+            )
+
+        self.run(seconds, state)
+
+
+# -- the page ----------------------------------------------------------------------------------
+
+
+def page_state(page: Page) -> dict[str, Any]:
+    state: dict[str, Any] = page.evaluate("() => JSON.parse(JSON.stringify(window.__phonepose))")
+    return state
+
+
+@pytest.fixture
+def phone_context(browser: Browser) -> Iterator[BrowserContext]:
+    fresh = browser.new_context(viewport=PORTRAIT, device_scale_factor=1)
+    yield fresh
+    fresh.close()
+
+
+def open_app(
+    context: BrowserContext, url: str, console: ConsoleErrors, start: Quaternion | None = None
+) -> tuple[Page, Script]:
+    page = context.new_page()
+    console.watch(page, "phone")
+    sensors = VirtualSensors(context, page)
+    first = start or POSE_ORIENTATION["face_up"]
+    sensors.enable(still(first))
+    page.goto(url)
+    return page, Script(sensors, first)
+
+
+def wait_for_acks(page: Page, script: Script) -> None:
+    script.hold_until(lambda: page_state(page)["samplesAcked"] > 0, ACK_TIMEOUT, "first acks")
+
+
+def wait_all_acked(page: Page, script: Script | None = None) -> dict[str, Any]:
+    def done() -> bool:
+        s = page_state(page)
+        return not s["recording"] and s["samplesAcked"] == s["samplesSent"] and s["backlog"] == 0
+
+    if script is None:
+        wait_for(done, STOP_TIMEOUT, "every sample acknowledged")
+    else:
+        script.hold_until(done, STOP_TIMEOUT, "every sample acknowledged")
+    return page_state(page)
+
+
+def stored_samples(server: Server, trial_id: str) -> list[float]:
+    """s, the stored sample times, checked to be in batch order 0, 1, 2 … and increasing."""
+    lines = get_text(f"{server.url}/api/trials/{trial_id}/samples.jsonl").splitlines()
+    batches = [json.loads(line) for line in lines]
+    assert [batch["seq"] for batch in batches] == list(range(len(batches)))
+    times = [sample["t"] for batch in batches for sample in batch["samples"]]
+    assert all(a < b for a, b in zip(times, times[1:], strict=False)), "stored twice or unordered"
+    return times
+
+
+# -- calibration -------------------------------------------------------------------------------
+
+
+def test_calibration_wizard_refuses_a_wrong_pose_then_fits_six_faces(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    page, script = open_app(phone_context, f"{server.url}/phone/?hold={HOLD_S}", console_errors)
+    page.get_by_test_id("tab-calibrate").click()
+    page.get_by_test_id("calibrate").click()
+    wizard = page.get_by_test_id("wizard")
+    expect(wizard).to_be_visible()
+
+    def calibration() -> dict[str, Any]:
+        state: dict[str, Any] = page_state(page)["calibration"]
+        return state
+
+    def complete(step: int, pose: str) -> None:
+        """Turn into the asked pose and hold it until the wizard moves on."""
+        assert calibration()["pose"] == pose, calibration()
+        expect(page.get_by_test_id("pose-picture").locator(f'svg[data-pose="{pose}"]')).to_be_visible()
+        script.turn_to(POSE_ORIENTATION[pose])
+        script.hold_until(
+            lambda: calibration()["step"] > step or calibration()["phase"] != "pose",
+            HOLD_S + 10,
+            f"pose {step} ({pose}) to be taken",
+        )
+
+    complete(0, "face_up")
+    # Step 1 asks for the bottom edge; the phone is stood on its left edge instead.
+    assert calibration()["pose"] == "bottom_edge"
+    script.turn_to(POSE_ORIENTATION["left_edge"])
+    script.hold(1.5)  # still, but wrong: shorter than the server keeps as a pose (2 s)
+    wrong = calibration()
+    feedback = page.get_by_test_id("pose-feedback")
+    print(f"wrong pose: {wrong['feedback']}: {feedback.inner_text()}")
+    assert wrong["step"] == 1 and wrong["feedback"] == "wrong" and wrong["progress"] == 0
+    assert feedback.get_attribute("data-state") == "wrong"
+    assert "left edge" in feedback.inner_text() and "bottom edge" in feedback.inner_text()
+    save_screenshot(page, "phone-wizard-wrong-pose.png")
+    complete(1, "bottom_edge")
+    complete(2, "left_edge")
+    complete(3, "face_up_again")
+    offer = page.get_by_test_id("wizard-offer")
+    expect(offer).to_be_visible()
+    assert calibration()["phase"] == "offer_six"
+    page.get_by_test_id("calibrate-six").click()
+    complete(4, "face_down")
+    complete(5, "top_edge")
+    complete(6, "right_edge")
+    script.hold_until(
+        lambda: calibration()["phase"] in ("done", "failed"), STOP_TIMEOUT, "the server's fit"
+    )
+    done = calibration()
+    assert done["phase"] == "done", done["error"]
+    result = done["result"]
+    print(f"calibration: {result['method']} {result['verdict']}: {result['verdict_text']}")
+    assert result["method"].startswith("six") and result["verdict"] == "good"
+    assert len(done["held"]) == 7
+    # Noise-free readings rounded to 0.1 m/s²: the fit is exact to well under the verdict's limit.
+    assert all(abs(b) < 0.05 for b in result["bias"])
+    assert all(abs(p["residual_mg"]) < 5 for p in result["poses"])
+    shown = page.get_by_test_id("calibration-result")
+    expect(shown).to_be_visible()
+    expect(page.get_by_test_id("calibration-verdict")).to_contain_text("GOOD")
+    save_screenshot(page, "phone-calibration-result.png")
+    # Stored: on the server, as the device's current one, and in the browser.
+    device = page_state(page)["deviceId"]
+    listed = server.api(f"/api/calibrations?device={device}")["calibrations"]
+    assert result["calibration_id"] in [c["calibration_id"] for c in listed]
+    stored = json.loads(page.evaluate("() => localStorage.getItem('phonepose.calibration')"))
+    assert stored["calibration_id"] == result["calibration_id"]
+    assert page_state(page)["calibration"]["current"]["calibration_id"] == result["calibration_id"]
+
+    # A reload shows it (from the browser and the server's welcome), and it can be chosen again.
+    page.reload()
+    page.get_by_test_id("tab-calibrate").click()
+    expect(page.get_by_test_id("calibration-current")).to_contain_text("good")
+    page.get_by_test_id("calibration-choose").click()
+    choice = page.locator(f'[data-calibration-id="{result["calibration_id"]}"]')
+    expect(choice).to_be_visible()
+    choice.click()
+    wait_for(
+        lambda: page.get_by_test_id("calibration-list").is_hidden(), 5.0, "the choice to be made"
+    )
+    assert not page_state(page)["lastError"]
+
+
+# -- trials ------------------------------------------------------------------------------------
+
+MOVE_M = 1.0  # m
+MOVE_S = 2.0  # s, rest to rest
+REST_BEFORE_S = 2.0
+REST_AFTER_S = 2.5
+# Tolerance on the measured straight distance of the scripted 1 m move. The script has no noise
+# and the tracker sees the move between two confirmed rests, so what is left is: Chromium's
+# rounding of each reading to 0.1 m/s² (±0.05 m/s², zero mean over the ~120 samples of the move:
+# ~0.3 cm), the push clock against the sensor's own 60 Hz clock (one event of 16.7 ms at up to
+# 0.8 m/s: ~1 cm at each end of the move), and the tracker's drift removal at the rests. The
+# benchmark's ideal-sensor runs stay within a few cm on moves of this size; 5 cm still fails on a
+# wrong axis, sign, unit or a doubled integration (those give tens of cm or more).
+DISTANCE_TOLERANCE_M = 0.05
+
+
+def test_trial_with_truth_measures_a_scripted_metre(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+    page.get_by_test_id("trial-name").fill("one metre along x")
+    page.get_by_test_id("truth-kind").select_option("distance")
+    page.get_by_test_id("truth-value").fill("1.00")
+    page.get_by_test_id("trial-start").click()
+    wait_for_acks(page, script)
+    script.hold(REST_BEFORE_S)
+    script.slide_x(MOVE_M, MOVE_S)
+    script.hold(REST_AFTER_S)
+    page.get_by_test_id("trial-stop").click()
+    state = wait_all_acked(page, script)
+    wait_for(lambda: page_state(page)["lastResult"] is not None, STOP_TIMEOUT, "the result")
+    state = page_state(page)
+    result = state["lastResult"]
+    d = result["displacement_m"]
+    distance = math.hypot(*d)
+    print(
+        f"trial: straight {distance:.4f} m, path {result['distance_m']:.4f} m, displacement {d}, "
+        f"error {result['error_m']}, tracker {result['tracker']}, rate {state['rateHz']:.1f} Hz"
+    )
+    assert result["truth"] == {"kind": "distance", "distance_m": 1.0}
+    assert abs(distance - MOVE_M) < DISTANCE_TOLERANCE_M
+    assert abs(d[0]) > 0.9 and abs(d[1]) < DISTANCE_TOLERANCE_M and abs(d[2]) < DISTANCE_TOLERANCE_M
+    assert result["error_m"] == pytest.approx(abs(distance - MOVE_M), abs=1e-3)
+    shown = page.get_by_test_id("trial-result")
+    expect(shown).to_be_visible()
+    expect(shown.locator('[data-field="distance"]')).to_have_text(f"{distance:.3f} m")
+    expect(shown.locator('[data-field="error"]')).to_be_visible()
+    save_screenshot(page, "phone-trial-result.png")
+    meta = server.api(f"/api/trials/{state['trialId']}")
+    assert meta["name"] == "one metre along x" and meta["truth"] == result["truth"]
+    assert meta["samples"] == state["samplesSent"]
+
+
+def test_tape_measure_gives_one_reading_per_move(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+    page.get_by_test_id("tab-measure").click()
+    page.get_by_test_id("measure").click()
+    wait_for_acks(page, script)
+    script.hold(REST_BEFORE_S)
+    moves = [0.5, -0.3]  # m along x: out, then part of the way back
+    for index, move in enumerate(moves):
+        script.slide_x(move, 1.5)
+        script.hold_until(
+            lambda count=index + 1: len(page_state(page)["measurements"]) >= count,
+            10.0,
+            f"measurement {index}",
+        )
+        script.hold(1.0)
+        last = page_state(page)["lastMeasurement"]
+        print(f"move {move:+.2f} m: {last['distance_m']:.4f} ± {last['distance_sigma_m']} m")
+        assert abs(last["distance_m"] - abs(move)) < DISTANCE_TOLERANCE_M
+        assert last["distance_sigma_m"] is None or last["distance_sigma_m"] >= 0
+        expect(page.get_by_test_id("measurement-value")).to_have_text(
+            f"{last['distance_m']:.3f} m"
+        )
+    save_screenshot(page, "phone-tape-measure.png")
+    items = page.get_by_test_id("measurement-item")
+    expect(items).to_have_count(len(moves))
+    page.get_by_test_id("measure-stop").click()
+    wait_all_acked(page, script)
+    assert len(page_state(page)["measurements"]) == len(moves)
+
+
+def test_hidden_page_is_marked_in_the_trial(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+    page.get_by_test_id("trial-start").click()
+    wait_for_acks(page, script)
+
+    def set_hidden(hidden: bool) -> None:
+        # Headless pages stay visible; the page's own visibilitychange path is what is tested.
+        page.evaluate(
+            """(hidden) => {
+                Object.defineProperty(document, "visibilityState", {
+                    configurable: true, get: () => (hidden ? "hidden" : "visible") });
+                Object.defineProperty(document, "hidden", { configurable: true, get: () => hidden });
+                document.dispatchEvent(new Event("visibilitychange"));
+            }""",
+            hidden,
+        )
+
+    script.hold(1.0)
+    set_hidden(True)
+    script.hold(1.0)
+    set_hidden(False)
+    script.hold(1.0)
+    expect(page.get_by_test_id("notice")).to_contain_text("hidden")
+    assert page_state(page)["hiddenChanges"] == 2
+    page.get_by_test_id("trial-stop").click()
+    state = wait_all_acked(page, script)
+    meta = server.api(f"/api/trials/{state['trialId']}")
+    print(f"hidden intervals: {meta['hidden_intervals']}")
+    assert len(meta["hidden_intervals"]) == 1
+
+
+# -- nothing lost ------------------------------------------------------------------------------
+
+OFFLINE_S = 30.0  # s without network, as the issue asks
+RELOAD_AT_S = 12.0  # s into the drop: the page is reloaded (from the service worker's cache)
+
+
+def wait_offline_ready(page: Page, script: Script) -> None:
+    script.hold_until(
+        lambda: page_state(page)["offlineReady"] and page_state(page)["backlogStorage"] is not None,
+        15.0,
+        "the service worker to control the page",
+    )
+
+
+def test_thirty_second_drop_and_a_reload_lose_no_sample(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    console_errors.allowed.append(lambda text: "WebSocket connection to" in text)
+    console_errors.allowed.append(lambda text: "ERR_INTERNET_DISCONNECTED" in text)
+    page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+    wait_offline_ready(page, script)
+    page.get_by_test_id("trial-start").click()
+    wait_for_acks(page, script)
+    trial_id = page_state(page)["trialId"]
+    script.hold(2.0)
+    phone_context.set_offline(True)
+    script.hold(RELOAD_AT_S)
+    before = page_state(page)
+    assert before["backlog"] > 0 and before["connection"] != "open"
+    expect(page.get_by_test_id("backlog")).not_to_have_text("backlog 0")
+    page.reload()  # offline: the service worker serves the app shell
+    script.hold_until(
+        lambda: page_state(page)["restored"] is not None, 10.0, "the backlog to be restored"
+    )
+    restored = page_state(page)
+    print(f"before reload: sent {before['samplesSent']}, backlog {before['backlog']}")
+    print(f"after reload: {restored['restored']}, sent {restored['samplesSent']}")
+    assert restored["trialId"] == trial_id and restored["recording"]
+    assert restored["restored"]["samples"] >= before["backlog"] - 30  # the last IndexedDB write
+    assert restored["samplesSent"] >= before["samplesSent"] - 30
+    expect(page.get_by_test_id("no-server")).to_be_visible(timeout=10_000)
+    save_screenshot(page, "phone-offline-backlog.png")
+    script.hold(OFFLINE_S - RELOAD_AT_S)
+    phone_context.set_offline(False)
+    script.hold_until(
+        lambda: page_state(page)["backlog"] < 100 and page_state(page)["connection"] == "open",
+        CATCH_UP_TIMEOUT,
+        "the backlog to be sent",
+    )
+    script.hold(1.0)
+    page.get_by_test_id("trial-stop").click()
+    state = wait_all_acked(page, script)
+    meta = server.api(f"/api/trials/{trial_id}")
+    print(f"stored {meta['samples']} of {state['samplesSent']} made, status {meta['status']}")
+    assert state["trialId"] == trial_id and meta["status"] == "complete"
+    assert meta["samples"] == state["samplesSent"] == len(stored_samples(server, trial_id))
+
+
+def test_server_restart_and_reload_mid_trial_lose_no_sample(
+    tmp_path: Path, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    """The server stops mid-trial, the page is reloaded while it is down (the service worker
+    serves it, IndexedDB gives back the backlog), the server comes back on the same ports and
+    resumes the trial the phone names in hello: every sample the page made is stored once."""
+    console_errors.allowed.append(lambda text: "WebSocket connection to" in text)
+    console_errors.allowed.append(lambda text: "Failed to load resource" in text)
+    with running_server(tmp_path) as first:
+        page, script = open_app(phone_context, f"{first.url}/phone/", console_errors)
+        wait_offline_ready(page, script)
+        page.get_by_test_id("trial-start").click()
+        wait_for_acks(page, script)
+        trial_id = page_state(page)["trialId"]
+        script.hold(2.0)
+    script.hold(2.0)  # down: batches pile up
+    page.reload()
+    script.hold_until(
+        lambda: page_state(page)["restored"] is not None, 10.0, "the backlog to be restored"
+    )
+    expect(page.get_by_test_id("no-server")).to_be_visible(timeout=10_000)
+    script.hold(1.0)
+    with running_server(
+        tmp_path, http_port=first.http_port, https_port=first.https_port, log_name="server-2.log"
+    ) as second:
+        script.hold(3.0)
+        page.get_by_test_id("trial-stop").click()
+        state = wait_all_acked(page, script)
+        meta = second.api(f"/api/trials/{state['trialId']}")
+        times = stored_samples(second, state["trialId"])
+    print(f"restart: trial {trial_id} → {state['trialId']}, stored {meta['samples']}, "
+          f"made {state['samplesSent']}")
+    assert state["trialId"] == trial_id, "the server did not resume the trial"
+    assert meta["status"] == "complete"
+    assert meta["samples"] == len(times) == state["samplesSent"]
+
+
+# -- PWA ---------------------------------------------------------------------------------------
+
+
+def test_pwa_installs_and_opens_offline(
+    tmp_path: Path, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    console_errors.allowed.append(lambda text: "WebSocket connection to" in text)
+    console_errors.allowed.append(lambda text: "Failed to load resource" in text)
+    with running_server(tmp_path) as server:
+        manifest = get_json(f"{server.url}/phone/manifest.webmanifest")
+        assert manifest["start_url"] == "/phone/" and manifest["scope"] == "/phone/"
+        assert manifest["display"] == "standalone"
+        sizes = {icon["sizes"] for icon in manifest["icons"]}
+        assert {"192x192", "512x512"} <= sizes
+        for icon in manifest["icons"]:
+            assert get_text(f"{server.url}{icon['src']}") if icon["type"] == "image/svg+xml" else True
+        page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+        linked = page.evaluate(
+            "() => document.querySelector('link[rel=manifest]').getAttribute('href')"
+        )
+        assert linked == "/phone/manifest.webmanifest"
+        wait_offline_ready(page, script)
+        registration = page.evaluate(
+            """async () => {
+                const r = await navigator.serviceWorker.getRegistration("/phone/");
+                return r ? { scope: r.scope, active: r.active !== null } : null;
+            }"""
+        )
+        assert registration == {"scope": f"{server.url}/phone/", "active": True}
+        assert page_state(page)["serviceWorker"] == "registered"
+        expect(page.get_by_test_id("connection")).to_have_attribute("data-state", "open")
+    # The server is gone: the page opens from the cache and says so.
+    page.reload()
+    expect(page.get_by_test_id("trial-start")).to_be_visible()
+    expect(page.get_by_test_id("no-server")).to_be_visible(timeout=10_000)
+    expect(page.get_by_test_id("no-server")).to_contain_text("No server")
+    assert page_state(page)["serverReachable"] is False
+    save_screenshot(page, "phone-offline-start.png")
+    page.set_viewport_size(LANDSCAPE)
+    save_screenshot(page, "phone-offline-landscape.png")
+
+
+# -- layout ------------------------------------------------------------------------------------
+
+MIN_TOUCH_PX = 44  # px, the smallest touch target the platforms recommend
+
+
+@pytest.mark.parametrize("viewport", [PORTRAIT, LANDSCAPE], ids=["portrait", "landscape"])
+def test_layout_fits_small_screens_with_large_targets(
+    server: Server, browser: Browser, console_errors: ConsoleErrors, viewport: ViewportSize
+) -> None:
+    context = browser.new_context(viewport=viewport, device_scale_factor=1)
+    try:
+        page, script = open_app(context, f"{server.url}/phone/?hold={HOLD_S}", console_errors)
+        name = "portrait" if viewport is PORTRAIT else "landscape"
+        for tab, controls in [
+            ("tab-trial", ["trial-start", "trial-stop", "trial-name", "truth-kind"]),
+            ("tab-measure", ["measure", "measure-stop"]),
+            ("tab-calibrate", ["calibrate", "calibration-choose"]),
+        ]:
+            page.get_by_test_id(tab).click()
+            for control in [tab, *controls]:
+                box = page.get_by_test_id(control).bounding_box()
+                assert box is not None, control
+                assert box["height"] >= MIN_TOUCH_PX and box["width"] >= MIN_TOUCH_PX, control
+                assert box["x"] >= 0 and box["x"] + box["width"] <= viewport["width"], control
+            width = page.evaluate("() => document.documentElement.scrollWidth")
+            assert width <= viewport["width"], f"{tab}: scrolls sideways ({width} px)"
+            save_screenshot(page, f"phone-{name}-{tab.removeprefix('tab-')}.png")
+        page.get_by_test_id("calibrate").click()
+        expect(page.get_by_test_id("wizard")).to_be_visible()
+        script.hold(1.5)
+        # The wizard's picture, instruction and feedback are on screen without scrolling.
+        for part in ["pose-picture", "pose-feedback", "calibrate-cancel"]:
+            box = page.get_by_test_id(part).bounding_box()
+            assert box is not None and box["y"] + box["height"] <= viewport["height"] + 1, part
+        save_screenshot(page, f"phone-{name}-wizard.png")
+        page.get_by_test_id("calibrate-cancel").click()
+    finally:
+        context.close()
