@@ -4,9 +4,11 @@ results and calibrations, and storage failures that leave every trial whole."""
 from __future__ import annotations
 
 import errno
+import io
 import json
 import os
 import sqlite3
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -118,6 +120,8 @@ def test_a_torn_last_line_is_cut_off_kept_aside_and_reported(tmp_path: Path) -> 
     assert (writer.folder / recovered["dropped_file"]).read_bytes() == torn  # nothing lost
     assert scan_samples(writer.folder / SAMPLES).problem is None
     assert meta["samples"] == 12 and meta["status"] == "interrupted"
+    with zipfile.ZipFile(io.BytesIO(archive.zip_bytes(writer.trial_id))) as bundle:
+        assert bundle.read(f"{writer.trial_id}/{recovered['dropped_file']}") == torn
 
 
 def test_a_corrupted_middle_record_keeps_what_came_before(tmp_path: Path) -> None:

@@ -137,7 +137,7 @@ def _storage_message(what: str, error: OSError) -> str:
 def _write_atomically(path: Path, data: dict[str, Any]) -> None:
     """Write JSON beside ``path``, fsync, rename over it: readers see the old or the new file.
     Non-finite numbers are written as null (JSON has none)."""
-    temporary = path.with_name(path.name + ".tmp")
+    temporary = path.with_name(f"{path.name}.{secrets.token_hex(4)}.tmp")  # one per writer
     text = json.dumps(json_safe(data), indent=2, sort_keys=True, allow_nan=False)
     try:
         with open(temporary, "w", encoding="utf-8") as handle:
@@ -942,7 +942,8 @@ class Archive:
 
     def zip_bytes(self, trial_id: str) -> bytes:
         """The trial as a ZIP: trial.csv, samples.jsonl, meta.json, truth.json, the
-        calibration it used and every stored result, all under ``<trial_id>/``."""
+        calibration it used, every stored result and any bytes a recovery cut off, all under
+        ``<trial_id>/``."""
         meta = self.meta(trial_id)
         folder = self.folder(trial_id)
         buffer = io.BytesIO()
@@ -961,6 +962,8 @@ class Archive:
                     archive.writestr(
                         prefix + "calibration.json", json.dumps(summary, indent=2) + "\n"
                     )
+            for dropped in sorted(folder.glob(f"{DROPPED_PREFIX}*")):
+                archive.write(dropped, prefix + dropped.name)  # what a recovery cut off
             results = folder / RESULTS
             if results.is_dir():
                 for path in sorted(results.glob("*.json")):
