@@ -82,6 +82,12 @@ class Settings(BaseModel):
         description="s without any message before a phone's connection is dropped and its "
         "trial closed (a phone that vanished without closing)",
     )
+    resume_window_s: float = Field(
+        300.0,
+        gt=0,
+        description="s a disconnected phone's open trial waits for the phone to come back and "
+        "resume it before the trial is closed (Wi-Fi drops, a phone put to sleep)",
+    )
     max_upload_bytes: int = Field(
         64 * MIB, ge=1024, description="bytes, the largest HTTP request body (a CSV import)"
     )
