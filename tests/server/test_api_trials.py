@@ -339,6 +339,8 @@ def test_a_run_uses_the_trials_calibration(client: TestClient) -> None:
             writer.append(seq, _rows(recording)[start : start + 40], received_ms=0)
         writer.close()
         ids.append(writer.trial_id)
+    used = client.get(f"/api/trials?calibration={calibration_id}").json()["trials"]
+    assert [t["trial_id"] for t in used] == [ids[1]]  # the calibration's trials
     plain = client.post(f"/api/trials/{ids[0]}/runs?tracker=seed").json()
     calibrated = client.post(f"/api/trials/{ids[1]}/runs?tracker=seed").json()
     assert plain["calibration_id"] is None and calibrated["calibration_id"] == calibration_id

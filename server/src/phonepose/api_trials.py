@@ -228,6 +228,9 @@ def list_trials(
         Query(alias="status"),
     ] = None,
     has_truth: bool | None = None,
+    calibration: Annotated[
+        str | None, Query(max_length=64, description="trials that used this calibration_id")
+    ] = None,
     limit: Annotated[int, Query(ge=1, le=PAGE_MAX)] = 50,
     offset: Annotated[int, Query(ge=0)] = 0,
 ) -> dict[str, Any]:
@@ -239,6 +242,7 @@ def list_trials(
         kind=kind,
         status=status_,
         has_truth=has_truth,
+        calibration_id=calibration,
         limit=limit,
         offset=offset,
     )

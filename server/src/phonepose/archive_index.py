@@ -73,6 +73,7 @@ class Query:
     kind: str | None = None
     status: str | None = None
     has_truth: bool | None = None
+    calibration_id: str | None = None  # trials that used this calibration
     limit: int = 50
     offset: int = 0
 
@@ -85,6 +86,8 @@ class Query:
         if self.kind is not None and meta.get("kind") != self.kind:
             return False
         if self.status is not None and meta.get("status") != self.status:
+            return False
+        if self.calibration_id is not None and meta.get("calibration_id") != self.calibration_id:
             return False
         if self.has_truth is not None and has_truth(meta) != self.has_truth:
             return False
@@ -219,6 +222,7 @@ class Index:
             ("tracker", query.tracker),
             ("kind", query.kind),
             ("status", query.status),
+            ("calibration_id", query.calibration_id),
         ):
             if value is not None:
                 where.append(f"{column} = ?")
