@@ -11,6 +11,7 @@ import pytest
 
 from phonepose.canonical_csv import write_csv
 from phonepose.core import simulate as sim
+from phonepose.core import trackers
 
 
 def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -54,7 +55,9 @@ def test_calibrate_then_replay(trial: Path) -> None:
     )
     assert replay.returncode == 0, replay.stderr
     summary = json.loads(replay.stdout)  # exactly one JSON object, nothing else on stdout
-    assert summary["tracker"] == "smoother" and summary["orientation_source"] == "fusion"
+    assert (
+        summary["tracker"] == trackers.default_name() and summary["orientation_source"] == "fusion"
+    )
     rows = (trial / "line.csv").read_text().count("\n") - 1
     assert summary["samples"] == rows
     assert summary["duration_s"] > 7
@@ -77,7 +80,7 @@ def test_calibrate_then_replay(trial: Path) -> None:
 
 def test_seed_tracker_and_list(trial: Path) -> None:
     names = _run("trackers", cwd=trial).stdout.splitlines()
-    assert names[0].split("\t")[0] == "smoother"
+    assert names[0].split("\t")[0] == trackers.default_name()
     assert "seed" in [line.split("\t")[0] for line in names]
     replay = _run("replay", "line.csv", "--tracker", "seed", "--json", cwd=trial)
     summary = json.loads(replay.stdout)

@@ -12,6 +12,7 @@ from starlette.testclient import WebSocketTestSession
 
 from phonepose.app import create_app
 from phonepose.archive import Archive
+from phonepose.core import trackers
 from phonepose.core.samples import Recording
 from phonepose.core.simulate import simulate, simulate_calibration
 from phonepose.live import Hub, LiveLimits
@@ -85,7 +86,11 @@ def test_phone_to_viewer_round_trip(client: TestClient, tmp_path: Path) -> None:
             assert stopped["samples"] == 3
     archive = Archive(tmp_path / "recordings")
     meta = archive.meta(trial_id)
-    assert meta["status"] == "complete" and meta["samples"] == 3 and meta["tracker"] == "smoother"
+    assert (
+        meta["status"] == "complete"
+        and meta["samples"] == 3
+        and meta["tracker"] == trackers.default_name()
+    )
     assert meta["user_agent"] == "test" and meta["name"] == "round trip"
     assert [s["t"] for s in archive.samples(trial_id)] == [s["t"] for s in _batch(0, 0)["samples"]]
 
@@ -154,7 +159,7 @@ def test_rest_api_lists_and_serves_trials(client: TestClient) -> None:
     assert len(lines) == 1
     assert client.get("/api/trials/..%2F..%2Fetc").status_code == 404
     assert client.get("/api/trials/20260101-000000-zzzzzz").status_code == 404
-    assert client.get("/api/trackers").json()["default"] == "smoother"
+    assert client.get("/api/trackers").json()["default"] == trackers.default_name()
 
 
 def test_export_import_export_is_byte_identical(client: TestClient) -> None:
@@ -235,7 +240,7 @@ def test_live_corrected_path_equals_replay(client: TestClient) -> None:
             _splice(path, message)
     kinds = {m["type"] for m in messages}
     assert {"pose", "correction", "measurement"} <= kinds, kinds
-    expected = replay(recording, "smoother")
+    expected = replay(recording, trackers.default_name())
     live = np.array([path[t] for t in sorted(path)])
     assert live.shape == expected.trajectory.position.shape
     # 0.1 mm: the wire rounds to 0.01 mm, and the tracker's sums differ in the last bits by batch.
@@ -481,6 +486,6 @@ def test_trial_resumes_after_a_server_restart(tmp_path: Path) -> None:
         result = _receive_until(phone, "trial_stopped")["result"]
     meta = Archive(tmp_path / "recordings").meta(trial_id)
     assert meta["status"] == "complete" and meta["samples"] == len(recording.samples)
-    expected = replay(recording, "smoother")
+    expected = replay(recording, trackers.default_name())
     assert result["distance_m"] == pytest.approx(expected.summary()["path_length_m"], abs=1e-3)
     assert len(result["measurements"]) == len(expected.segments)
