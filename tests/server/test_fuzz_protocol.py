@@ -331,11 +331,6 @@ def test_wrong_types_are_refused_as_invalid(
     assert name in error.message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="protocol models validate in lax mode: true/false and numeric strings are coerced "
-    "to numbers (ConfigDict(strict=True) on the message models would refuse them)",
-)
 @pytest.mark.parametrize(
     ("name", "value"),
     [("t", True), ("t", "1.5"), ("a", [True, 0.0, 9.8]), ("a", ["1", 0.0, 9.8]), ("seq", "3")],
@@ -385,12 +380,6 @@ def test_text_that_is_not_json_is_refused_as_bad_json(text: str) -> None:
     assert caught.value.code == "bad_json"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=RecursionError,
-    reason="json.loads raises RecursionError on deep nesting, which _decode does not catch "
-    "(the connection then dies with 1011 instead of getting bad_json)",
-)
 @pytest.mark.parametrize("parse", [protocol.parse_phone_message, protocol.parse_viewer_message])
 def test_deeply_nested_json_is_refused_as_bad_json(parse: Any) -> None:
     depth = 100_000  # 200 kB: well inside max_message_bytes

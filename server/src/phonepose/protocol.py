@@ -64,7 +64,8 @@ class ProtocolError(Exception):
 
 
 class _Message(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: true/false and "1.5" are not numbers here (an int is still a float).
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 Vector3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -239,6 +240,8 @@ def _decode(text: str | bytes, types: tuple[str, ...]) -> dict[str, Any]:
         data = json.loads(text)
     except (ValueError, UnicodeDecodeError):
         raise ProtocolError("bad_json", "the message is not valid JSON") from None
+    except RecursionError:  # thousands of nested brackets: no message of ours looks like that
+        raise ProtocolError("bad_json", "the message is nested too deeply") from None
     if not isinstance(data, dict):
         raise ProtocolError("bad_message", "a message must be a JSON object")
     kind = data.get("type")
