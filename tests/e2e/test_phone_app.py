@@ -13,6 +13,7 @@ earth frame is the tracker's start frame and a move along the device's x is a mo
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -130,9 +131,7 @@ class Script:
             relative = (-relative[0], -relative[1], -relative[2], -relative[3])
         angle = 2 * math.acos(min(1.0, relative[0]))
         s = math.sin(angle / 2)
-        axis: Vector = (
-            (relative[1] / s, relative[2] / s, relative[3] / s) if s > 1e-9 else X_AXIS
-        )
+        axis: Vector = (relative[1] / s, relative[2] / s, relative[3] / s) if s > 1e-9 else X_AXIS
         rate = angle / seconds  # rad/s
 
         def state(t: float) -> MotionState:
@@ -211,7 +210,7 @@ def stored_samples(server: Server, trial_id: str) -> list[float]:
     batches = [json.loads(line) for line in lines]
     assert [batch["seq"] for batch in batches] == list(range(len(batches)))
     times = [sample["t"] for batch in batches for sample in batch["samples"]]
-    assert all(a < b for a, b in zip(times, times[1:], strict=False)), "stored twice or unordered"
+    assert all(a < b for a, b in itertools.pairwise(times)), "stored twice or unordered"
     return times
 
 
@@ -234,7 +233,9 @@ def test_calibration_wizard_refuses_a_wrong_pose_then_fits_six_faces(
     def complete(step: int, pose: str) -> None:
         """Turn into the asked pose and hold it until the wizard moves on."""
         assert calibration()["pose"] == pose, calibration()
-        expect(page.get_by_test_id("pose-picture").locator(f'svg[data-pose="{pose}"]')).to_be_visible()
+        expect(
+            page.get_by_test_id("pose-picture").locator(f'svg[data-pose="{pose}"]')
+        ).to_be_visible()
         script.turn_to(POSE_ORIENTATION[pose])
         script.hold_until(
             lambda: calibration()["step"] > step or calibration()["phase"] != "pose",
@@ -293,7 +294,9 @@ def test_calibration_wizard_refuses_a_wrong_pose_then_fits_six_faces(
     page.get_by_test_id("tab-calibrate").click()
     expect(page.get_by_test_id("calibration-current")).to_contain_text("good")
     page.get_by_test_id("calibration-choose").click()
-    choice = page.locator(f'[data-calibration-id="{result["calibration_id"]}"]')
+    choice = page.locator(
+        f'[data-testid="calibration-choice"][data-calibration-id="{result["calibration_id"]}"]'
+    )
     expect(choice).to_be_visible()
     choice.click()
     wait_for(
@@ -364,21 +367,19 @@ def test_tape_measure_gives_one_reading_per_move(
     wait_for_acks(page, script)
     script.hold(REST_BEFORE_S)
     moves = [0.5, -0.3]  # m along x: out, then part of the way back
+
+    def readings_at_least(count: int) -> Callable[[], bool]:
+        return lambda: len(page_state(page)["measurements"]) >= count
+
     for index, move in enumerate(moves):
         script.slide_x(move, 1.5)
-        script.hold_until(
-            lambda count=index + 1: len(page_state(page)["measurements"]) >= count,
-            10.0,
-            f"measurement {index}",
-        )
+        script.hold_until(readings_at_least(index + 1), 10.0, f"measurement {index}")
         script.hold(1.0)
         last = page_state(page)["lastMeasurement"]
         print(f"move {move:+.2f} m: {last['distance_m']:.4f} ± {last['distance_sigma_m']} m")
         assert abs(last["distance_m"] - abs(move)) < DISTANCE_TOLERANCE_M
         assert last["distance_sigma_m"] is None or last["distance_sigma_m"] >= 0
-        expect(page.get_by_test_id("measurement-value")).to_have_text(
-            f"{last['distance_m']:.3f} m"
-        )
+        expect(page.get_by_test_id("measurement-value")).to_have_text(f"{last['distance_m']:.3f} m")
     save_screenshot(page, "phone-tape-measure.png")
     items = page.get_by_test_id("measurement-item")
     expect(items).to_have_count(len(moves))
@@ -400,7 +401,8 @@ def test_hidden_page_is_marked_in_the_trial(
             """(hidden) => {
                 Object.defineProperty(document, "visibilityState", {
                     configurable: true, get: () => (hidden ? "hidden" : "visible") });
-                Object.defineProperty(document, "hidden", { configurable: true, get: () => hidden });
+                Object.defineProperty(document, "hidden", {
+                    configurable: true, get: () => hidden });
                 document.dispatchEvent(new Event("visibilitychange"));
             }""",
             hidden,
@@ -508,8 +510,10 @@ def test_server_restart_and_reload_mid_trial_lose_no_sample(
         state = wait_all_acked(page, script)
         meta = second.api(f"/api/trials/{state['trialId']}")
         times = stored_samples(second, state["trialId"])
-    print(f"restart: trial {trial_id} → {state['trialId']}, stored {meta['samples']}, "
-          f"made {state['samplesSent']}")
+    print(
+        f"restart: trial {trial_id} → {state['trialId']}, stored {meta['samples']}, "
+        f"made {state['samplesSent']}"
+    )
     assert state["trialId"] == trial_id, "the server did not resume the trial"
     assert meta["status"] == "complete"
     assert meta["samples"] == len(times) == state["samplesSent"]
@@ -530,7 +534,9 @@ def test_pwa_installs_and_opens_offline(
         sizes = {icon["sizes"] for icon in manifest["icons"]}
         assert {"192x192", "512x512"} <= sizes
         for icon in manifest["icons"]:
-            assert get_text(f"{server.url}{icon['src']}") if icon["type"] == "image/svg+xml" else True
+            assert (
+                get_text(f"{server.url}{icon['src']}") if icon["type"] == "image/svg+xml" else True
+            )
         page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
         linked = page.evaluate(
             "() => document.querySelector('link[rel=manifest]').getAttribute('href')"

@@ -235,6 +235,9 @@ let connectingSince: number | null = null; // ms, Date.now() when the connection
 let handledStop: string | null = null; // trial id of the last trial_stopped shown
 let calibrationCancelled = false;
 let notice = "";
+// s added to this page's event times: 0, except for a trial taken back after a reload, whose
+// times go on from the clock of the page that started it (see SessionSnapshot.timeOriginMs).
+let timeOffset = 0;
 
 // ---------------------------------------------------------------------------- sensors
 
@@ -249,7 +252,7 @@ function onMotion(event: DeviceMotionEvent): void {
   facts.usefulEvents += 1;
   rate.add(motion.t);
   lastEventTime = motion.t;
-  pipeline.onMotion(motion);
+  pipeline.onMotion(timeOffset === 0 ? motion : { ...motion, t: motion.t + timeOffset });
   if (state.problem !== null && state.problem !== "protocol_version") state.problem = null;
 }
 
@@ -304,7 +307,7 @@ document.addEventListener("visibilitychange", () => {
   const hidden = document.visibilityState === "hidden";
   // The trial records the hidden stretch (motion events stop then), so it is marked, not silently
   // shortened. Event clock: performance.now() is the clock of event.timeStamp.
-  if (state.recording) session.setHidden(hidden, performance.now() / 1000);
+  if (state.recording) session.setHidden(hidden, performance.now() / 1000 + timeOffset);
   // The lock is released whenever the page hides; take it again when it shows.
   if (!hidden) void keepScreenOn();
   render();
@@ -335,7 +338,8 @@ function startRecording(kind: TrialKind, options: TrialOptions): void {
   state.hiddenChanges = 0;
   notice = "";
   handledStop = null;
-  session.start({ ...options, kind });
+  timeOffset = 0;
+  session.start({ ...options, kind }, performance.timeOrigin);
   void keepScreenOn();
   if (problemTimer !== null) window.clearTimeout(problemTimer);
   problemTimer = window.setTimeout(() => {
@@ -941,7 +945,11 @@ async function restoreBacklog(): Promise<void> {
   const kind = snapshot.options.kind ?? "trial";
   const samples = found.batches.reduce((sum, batch) => sum + batch.samples.length, 0);
   state.restored = { trialId: snapshot.trialId, kind, batches: found.batches.length, samples };
+  // This page's clock starts at its own origin; the trial's times go on from the first page's.
+  timeOffset =
+    snapshot.timeOriginMs === null ? 0 : (performance.timeOrigin - snapshot.timeOriginMs) / 1000;
   session.restore(snapshot, found.batches);
+  if (session.lastT !== null) pipeline.continueAfter(session.lastT);
   handledStop = null;
   if (kind === "calibration" || snapshot.phase === "stopping") {
     // The wizard's place is not kept; what was recorded is sent and the trial closed.

@@ -307,6 +307,11 @@ export class SensorPipeline {
     return out;
   }
 
+  /** Samples at or before t (s) are dropped from now on: a restored trial's clock goes on. */
+  continueAfter(t: number): void {
+    this.lastTime = Math.max(this.lastTime, t);
+  }
+
   /** Forget held and ready samples (a new trial starts). The decided sign is kept. */
   clear(): void {
     this.held = [];

@@ -138,6 +138,14 @@ export interface SessionSnapshot {
   options: TrialOptions;
   /** Visibility changes of this trial, in order. */
   visibility: VisibilityMessage[];
+  /**
+   * ms since the epoch: the time origin of the page clock the trial's sample times are on
+   * (performance.timeOrigin of the page that started it). A reloaded page has a new origin and
+   * shifts its times by the difference, so that the trial keeps one clock. null when unknown.
+   */
+  timeOriginMs: number | null;
+  /** s, the last sample time put into a batch; later samples must come after it. */
+  lastT: number | null;
 }
 
 /** Where the session reports what must survive a reload (see ./backlog.ts). */
@@ -203,6 +211,10 @@ export class PhoneSession {
   trialOptions: TrialOptions = {};
   /** Visibility changes of the current trial, in order (all resent to a new trial). */
   readonly visibility: VisibilityMessage[] = [];
+  /** See {@link SessionSnapshot.timeOriginMs}. */
+  timeOriginMs: number | null = null;
+  /** s, the last sample time put into a batch of this trial. */
+  lastT: number | null = null;
   /** The server's default tracker and the ones it offers (from welcome). */
   trackers: string[] = [];
   /** Fatal: the server refused this protocol version; no reconnects. */
@@ -244,8 +256,10 @@ export class PhoneSession {
   // ------------------------------------------------------------------ what the page calls
 
   /** Begins a new trial, connecting first when needed. */
-  start(options: TrialOptions = {}): void {
+  start(options: TrialOptions = {}, timeOriginMs: number | null = null): void {
     this.trialOptions = { ...options };
+    this.timeOriginMs = timeOriginMs;
+    this.lastT = null;
     this.pending.length = 0;
     this.options.persistence?.clearBatches();
     this.measurements.length = 0;
@@ -287,6 +301,13 @@ export class PhoneSession {
   /** Queues samples (time order) as batches of at most 1000 and sends what can be sent. */
   addSamples(samples: readonly Sample[]): void {
     if (samples.length === 0 || (this.phase !== "starting" && this.phase !== "open")) return;
+    // The protocol wants strictly increasing times within a trial, whatever the page's clock did.
+    const after = this.lastT;
+    if (after !== null && !((samples[0]?.t ?? Infinity) > after)) {
+      samples = samples.filter((sample) => sample.t > after);
+      if (samples.length === 0) return;
+    }
+    this.lastT = samples[samples.length - 1]?.t ?? this.lastT;
     const made: PendingBatch[] = [];
     for (let start = 0; start < samples.length; start += MAX_SAMPLES_PER_BATCH) {
       const chunk = samples.slice(start, start + MAX_SAMPLES_PER_BATCH);
@@ -333,6 +354,8 @@ export class PhoneSession {
       samplesAcked: this.samplesAcked,
       options: { ...this.trialOptions },
       visibility: this.visibility.map((item) => ({ ...item })),
+      timeOriginMs: this.timeOriginMs,
+      lastT: this.lastT,
     };
   }
 
@@ -350,10 +373,15 @@ export class PhoneSession {
     this.samplesAcked = snapshot.samplesAcked;
     this.visibility.length = 0;
     this.visibility.push(...snapshot.visibility);
+    this.timeOriginMs = snapshot.timeOriginMs ?? null;
+    this.lastT = snapshot.lastT ?? null;
     this.pending.length = 0;
     const ordered = [...batches].sort((a, b) => a.key - b.key);
     for (const batch of ordered) this.pending.push({ ...batch, samples: [...batch.samples] });
     this.nextKey = (ordered[ordered.length - 1]?.key ?? -1) + 1;
+    const lastBatch = ordered[ordered.length - 1]?.samples;
+    const lastRestored = lastBatch?.[lastBatch.length - 1]?.t;
+    if (lastRestored !== undefined) this.lastT = Math.max(this.lastT ?? -Infinity, lastRestored);
     const lastSeq = ordered[ordered.length - 1]?.seq;
     this.nextSeq = Math.max(snapshot.nextSeq, lastSeq === undefined ? 0 : lastSeq + 1);
     this.nextToSend = this.pending[0]?.seq ?? this.nextSeq;
