@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import time
 
 import numpy as np
 import pytest
@@ -15,7 +14,6 @@ from phonepose.core.samples import Recording, Samples, Truth
 
 HEADER = "t,ax,ay,az,wx,wy,wz"
 LARGE_ROWS = 55_000  # rows, the size of the largest shared dataset
-LARGE_READ_LIMIT = 2.0  # s
 
 
 def _arrays(recording: Recording) -> list[Array | None]:
@@ -257,7 +255,8 @@ def test_writer_refuses_what_the_reader_would_refuse() -> None:
         write_csv(Recording(samples=Samples.create(np.arange(3.0), accelerometer)))
 
 
-def test_large_file_reads_quickly() -> None:
+def test_large_file_round_trips() -> None:
+    """A long recording (its speed is measured by `phonepose bench speed`, not here)."""
     rng = np.random.default_rng(1)
     n = LARGE_ROWS
     recording = Recording(
@@ -269,8 +268,6 @@ def test_large_file_reads_quickly() -> None:
         truth=Truth(position=rng.normal(size=(n, 3)), orientation=rng.normal(size=(n, 4))),
     )
     text = write_csv(recording)
-    start = time.perf_counter()
     back = read_csv(text.encode("utf-8"))
-    elapsed = time.perf_counter() - start
     _assert_same(recording, back)
-    assert elapsed < LARGE_READ_LIMIT
+    assert write_csv(back) == text

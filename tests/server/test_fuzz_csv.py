@@ -153,11 +153,6 @@ def test_every_optional_group_is_covered() -> None:
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the csv module raises csv.Error for a field over 131072 characters, which "
-    "read_csv does not turn into CsvFormatError (an import of such a file answers 500)",
-)
 def test_a_huge_field_is_a_csv_format_error() -> None:
     with pytest.raises(CsvFormatError):
         read_csv("t,ax,ay,az,wx,wy,wz\n" + "1" * 200_000 + ",0,0,9.8,0,0,0\n")

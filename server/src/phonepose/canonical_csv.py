@@ -92,8 +92,18 @@ def _decode(source: Source) -> str:
     return text
 
 
+def _csv_rows(lines: list[str], first_line_number: int) -> list[list[str]]:
+    """csv.reader over lines; its own errors (e.g. a field over its size limit) say the line."""
+    reader = csv.reader(lines)
+    try:
+        return list(reader)
+    except csv.Error as error:
+        line = first_line_number + reader.line_num - 1
+        raise CsvFormatError(f"line {line}: {error}") from None
+
+
 def _parse_header(first_line: str) -> list[str]:
-    names = [name.strip() for name in next(csv.reader([first_line]))]
+    names = [name.strip() for name in _csv_rows([first_line], 1)[0]]
     if not any(names):
         raise CsvFormatError("line 1: the header row is empty")
     if len(names) == 1 and ";" in first_line:
@@ -212,7 +222,7 @@ def read_csv(source: Source) -> Recording:
     names = _parse_header(lines[0])
     while lines and not lines[-1].strip():
         lines.pop()  # trailing blank lines
-    rows = list(csv.reader(lines[1:]))
+    rows = _csv_rows(lines[1:], 2)
     if not rows:
         raise CsvFormatError("no data rows after the header")
     width = len(names)
