@@ -171,6 +171,39 @@ function section(data: Report, part: ReportSection): HTMLElement {
   return box;
 }
 
+/** Every tracker side by side: the means of Table 6.2.3 and the endpoint error. */
+function summary(data: Report): HTMLElement {
+  const box = document.createElement("section");
+  box.append(
+    heading("h2", "Trackers side by side"),
+    table(
+      "report-summary",
+      ["tracker", "trials", "a1 (+45°) %", "a2 (−45°) %", "average %", "endpoint median cm", "endpoint p90 cm"],
+      [
+        ...data.trackers.map((part) => [
+          part.tracker,
+          String(part.trials.length),
+          number(part.means.a1_percent, 2),
+          number(part.means.a2_percent, 2),
+          number(part.means.average_percent, 2),
+          number(part.means.endpoint_error_median_cm, 1),
+          number(part.means.endpoint_error_p90_cm, 1),
+        ]),
+        [
+          "thesis (16 real trials)",
+          String(data.thesis.trials),
+          number(data.thesis.means.a1_percent, 2),
+          number(data.thesis.means.a2_percent, 2),
+          number(data.thesis.means.average_percent, 2),
+          "–",
+          "–",
+        ],
+      ],
+    ),
+  );
+  return box;
+}
+
 function parameters(): URLSearchParams {
   const chosen = [...checks.querySelectorAll<HTMLInputElement>("input:checked")].map((box) => box.value);
   const out = new URLSearchParams();
@@ -190,7 +223,7 @@ async function compute(): Promise<void> {
   try {
     const data = await getJson<Report>(`/api/report?${search.toString()}`);
     report = data;
-    output.replaceChildren(...data.trackers.map((part) => section(data, part)));
+    output.replaceChildren(summary(data), ...data.trackers.map((part) => section(data, part)));
     status.textContent = data.trial_ids.length
       ? `${data.trial_ids.length} trials with ground truth match “${data.query}”. ${data.method}`
       : `No trial with ground truth matches “${data.query}”.`;

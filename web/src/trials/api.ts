@@ -124,11 +124,11 @@ export async function trackers(): Promise<{ default: string; trackers: TrackerIn
   return getJson(`/api/trackers`);
 }
 
-/** The stored run of a tracker; computed (POST) when the server has none yet. */
-export async function run(trialId: string, tracker: string): Promise<Run> {
-  const response = await fetch(trialUrl(trialId, `/runs/${encodeURIComponent(tracker)}`));
-  if (response.ok) return (await response.json()) as Run;
-  if (response.status !== 404) throw await problem(response);
+/**
+ * A tracker's run of a trial: the server computes it once per tracker version and serves the
+ * stored one after that (POST answers both ways, and a missing run is no failed request).
+ */
+export function run(trialId: string, tracker: string): Promise<Run> {
   return rerun(trialId, tracker);
 }
 

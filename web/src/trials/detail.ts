@@ -14,7 +14,7 @@ import type { Quaternion, Vector3 } from "../protocol";
 import { PoseInterpolator } from "../viewer/interpolation";
 import { PathTrack } from "../viewer/path-track";
 import { TimePlots } from "../viewer/plots";
-import { paletteColour, SceneView } from "../viewer/scene-view";
+import { paletteColour, SceneView, type CameraMode } from "../viewer/scene-view";
 import { wireQuaternion } from "../viewer/scene-frame";
 import {
   created,
@@ -71,6 +71,13 @@ const modelPosition: Vector3 = [0, 0, 0];
 
 const view = new SceneView(element<HTMLDivElement>("replay-scene"));
 view.setMode("orbit");
+const cameraButtons = [...document.querySelectorAll<HTMLButtonElement>("button[data-camera]")];
+for (const button of cameraButtons) {
+  button.addEventListener("click", () => {
+    view.setMode(button.dataset["camera"] as CameraMode, body.model.root.position);
+    for (const other of cameraButtons) other.classList.toggle("chosen", other === button);
+  });
+}
 const body = view.addPhone(paletteColour(0));
 const plots = new TimePlots(plotHost, "s", Math.max(300, plotHost.clientWidth));
 new ResizeObserver(() => plots.resize(Math.max(300, plotHost.clientWidth))).observe(plotHost);
@@ -207,6 +214,15 @@ function showRun(run: Run): void {
     trajectory.rest,
     true,
   );
+  const low: Vector3 = [Infinity, Infinity, Infinity];
+  const high: Vector3 = [-Infinity, -Infinity, -Infinity];
+  for (const p of trajectory.p) {
+    for (let axis = 0; axis < 3; axis += 1) {
+      low[axis] = Math.min(low[axis] ?? 0, p[axis] ?? 0);
+      high[axis] = Math.max(high[axis] ?? 0, p[axis] ?? 0);
+    }
+  }
+  if (Number.isFinite(low[0])) view.fit(low, high);
   t0 = trajectory.t[0] ?? 0;
   duration = Math.max(0, (trajectory.t[trajectory.t.length - 1] ?? t0) - t0);
   scrub.max = String(duration);

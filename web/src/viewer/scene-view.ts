@@ -246,6 +246,21 @@ export class SceneView {
     }
   }
 
+  /** Aim the camera so that every point of the box [low, high] (m) is in view. */
+  fit(low: Readonly<Vector3>, high: Readonly<Vector3>): void {
+    const centre = new ThreeVector3((low[0] + high[0]) / 2, (low[1] + high[1]) / 2, (low[2] + high[2]) / 2);
+    const size = Math.max(high[0] - low[0], high[1] - low[1], high[2] - low[2], 0.2); // m
+    const distance = (size / 2 / Math.tan((this.camera.fov * Math.PI) / 360)) * 1.6 + 0.3;
+    this.controls.target.copy(centre);
+    if (this.mode === "top") {
+      this.camera.position.set(centre.x, centre.y - 0.001, centre.z + distance);
+    } else {
+      const direction = new ThreeVector3(0.45, -0.6, 0.5).normalize(); // from the south-east, above
+      this.camera.position.copy(centre).addScaledVector(direction, distance);
+    }
+    this.controls.update();
+  }
+
   /** Draw one frame; `focus` is the chosen phone's position (follow / top modes track it). */
   render(focus: ThreeVector3 | null): void {
     if (focus !== null && this.mode !== "orbit") {
