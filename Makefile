@@ -21,6 +21,11 @@ bench: $(VENV)/.installed
 	$(BIN)/phonepose bench accuracy
 	$(BIN)/phonepose bench speed
 
+# Property-based fuzzing with a large budget (`make test` runs the same tests at a small one).
+fuzz: $(VENV)/.installed
+	PHONEPOSE_FUZZ=long $(BIN)/pytest -q tests/server/test_fuzz_protocol.py \
+		tests/server/test_fuzz_csv.py tests/server/test_fuzz_api.py
+
 setup: $(VENV)/.installed web/dist/.built
 
 web: web/dist/.built
