@@ -272,11 +272,12 @@ def test_network_drop_loses_no_samples(
 def test_server_restart_keeps_every_sample(
     tmp_path: Path, context: BrowserContext, console_errors: ConsoleErrors
 ) -> None:
-    """The server stops (its open trial is closed as interrupted) and comes back on the same
-    ports: the phone reconnects, opens a new trial with what was not acknowledged, and between
-    the two trials every sample the page made is stored."""
-    # While the server is down, Chromium reports each failed reconnect as a console error.
+    """The server stops (its open trial is kept as interrupted) and comes back on the same
+    ports: the phone reconnects, says which trial it holds, the server resumes it, and the one
+    trial has every sample the page made, each once."""
+    # While the server is down, Chromium reports each failed reconnect or fetch as an error.
     console_errors.allowed.append(lambda text: "WebSocket connection to" in text)
+    console_errors.allowed.append(lambda text: "ERR_CONNECTION_REFUSED" in text)
     with running_server(tmp_path) as first:
         phone, sensors = open_phone(
             context, first.url + "/phone/", console_errors, scripted_motion(0.0)
@@ -291,13 +292,13 @@ def test_server_restart_keeps_every_sample(
         tmp_path, http_port=first.http_port, https_port=first.https_port, log_name="server-2.log"
     ) as second:
         play(sensors, scripted_motion, STREAM_AFTER)
-        state, meta = stop_and_wait(second, phone)
-        old = second.api(f"/api/trials/{first_trial}")
-        old_times = set(stored_times(second, first_trial))
-        new_times = set(stored_times(second, state["trialId"]))
+        state, _ = stop_and_wait(second, phone)
+        meta = second.api(f"/api/trials/{first_trial}")
+        times = stored_times(second, first_trial)
     print(
-        f"restart: old trial {old['status']} {old['samples']} samples, new trial "
-        f"{meta['samples']}, sent {state['samplesSent']}, in both {len(old_times & new_times)}"
+        f"restart: trial {meta['status']} {meta['samples']} samples, resumed "
+        f"{len(meta.get('resumed_ms', []))} time(s), sent {state['samplesSent']}"
     )
-    assert state["trialId"] != first_trial and old["status"] == "interrupted"
-    assert len(old_times | new_times) == state["samplesSent"], "samples were lost"
+    assert state["trialId"] == first_trial and meta["status"] == "complete"
+    assert len(meta.get("resumed_ms", [])) == 1
+    assert len(times) == len(set(times)) == state["samplesSent"], "samples were lost or doubled"
