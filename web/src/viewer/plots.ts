@@ -28,6 +28,14 @@ export const PLOT_GROUPS: Group[] = [
 ];
 
 const PLOT_HEIGHT = 90; // px of plotting area
+const FLAT_PAD = 0.1; // ± this around a constant series (uPlot would show 0–100 for all zeros)
+
+/** y range: uPlot's own padding, or ± FLAT_PAD around a series that does not change. */
+function padded(_plot: uPlot, min: number | null, max: number | null): uPlot.Range.MinMax {
+  if (min === null || max === null) return [-FLAT_PAD, FLAT_PAD];
+  if (max - min < 1e-9) return [min - FLAT_PAD, max + FLAT_PAD];
+  return uPlot.rangeNum(min, max, 0.1, true);
+}
 
 export class TimePlots {
   private readonly charts: { group: Group; chart: uPlot; points: number }[] = [];
@@ -57,7 +65,7 @@ export class TimePlots {
         width,
         height: PLOT_HEIGHT + 60,
         series,
-        scales: { x: { time: false }, ...(group.step ? { y: { range: [-0.1, 1.1] } } : {}) },
+        scales: { x: { time: false }, y: { range: group.step ? [-0.1, 1.1] : padded } },
         axes: [
           { stroke: "#90a4ae", grid: { stroke: "#263238" } },
           { stroke: "#90a4ae", grid: { stroke: "#263238" }, size: 50 },
