@@ -163,3 +163,20 @@ def test_pair_qr_svg(client: TestClient) -> None:
     assert first.status_code == 200 and first.headers["content-type"] == "image/svg+xml"
     assert first.text.lstrip().startswith("<svg") and first.text != second.text
     assert client.get("/api/pair/qr.svg").status_code == 422
+
+
+def test_report_needs_the_access_key_when_one_is_set(tmp_path: Path) -> None:
+    key = "report-test-key-0123456789"
+    settings = Settings.model_validate(
+        {
+            "recordings": tmp_path / "recordings",
+            "web_dist": tmp_path / "no-web",
+            "https": False,
+            "access_key": key,
+        }
+    )
+    client = TestClient(create_app(settings))
+    for path in ("/api/report", "/api/report.csv", "/api/report.html"):
+        assert client.get(f"{path}?trackers=seed").status_code == 403
+        assert client.get(f"{path}?trackers=seed&key={key}").status_code == 200
+    assert client.get("/api/pair/qr.svg?data=x").status_code == 200  # no trial data in it

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from phonepose import bench
-from phonepose.archive import Archive, ArchiveError
+from phonepose.archive import Archive, ArchiveError, TrialNotFound
 from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration
 from phonepose.core.quaternion import Array
@@ -76,12 +76,20 @@ def _searchable(meta: dict[str, Any]) -> str:
     return " ".join(parts).lower()
 
 
-def select_trials(archive: Archive, query: str = "", ids: Sequence[str] = ()) -> list[str]:
+def select_trials(
+    archive: Archive,
+    query: str = "",
+    ids: Sequence[str] = (),
+    phones: set[str] | None = None,
+) -> list[str]:
     """Trial ids with ground truth whose name, label, tags, id or truth kind contain every word
-    of ``query`` (case-insensitive), or exactly ``ids`` when given; oldest first."""
+    of ``query`` (case-insensitive), or exactly ``ids`` when given; oldest first. ``phones``:
+    only the trials of these phones (a paired viewer), None: every trial."""
     if ids:
         for trial_id in ids:
-            archive.meta(trial_id)  # raises TrialNotFound
+            meta = archive.meta(trial_id)  # raises TrialNotFound
+            if phones is not None and meta.get("phone_id") not in phones:
+                raise TrialNotFound(f"no trial {trial_id}")  # as if absent: no hint it exists
         return list(ids)
     words = query.lower().split()
     chosen = [
@@ -91,6 +99,7 @@ def select_trials(archive: Archive, query: str = "", ids: Sequence[str] = ()) ->
         and meta.get("kind") != "calibration"
         and meta.get("samples", 0) > 0
         and all(word in _searchable(meta) for word in words)
+        and (phones is None or meta.get("phone_id") in phones)
     ]
     chosen.sort(
         key=lambda meta: (meta.get("created_ms") or meta.get("started_ms") or 0, meta["trial_id"])
@@ -311,10 +320,12 @@ def build_report(
     query: str = "",
     ids: Sequence[str] = (),
     tracker: str | Sequence[str] | None = None,
+    phones: set[str] | None = None,
 ) -> dict[str, Any]:
-    """The report as JSON-ready data: per tracker the three tables, the means and the figures."""
+    """The report as JSON-ready data: per tracker the three tables, the means and the figures
+    (``phones``: only the trials of these phones; None: every trial)."""
     names = tracker_names(tracker)
-    chosen = select_trials(archive, query, ids)
+    chosen = select_trials(archive, query, ids, phones)
     loaded: list[tuple[str, dict[str, Any], Recording]] = []
     for trial_id in chosen:
         recording = archive.recording(trial_id)

@@ -11,11 +11,19 @@ import io
 from typing import Annotated, Any
 
 import segno
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, Response
 
 from phonepose.archive import Archive, TrialNotFound
 from phonepose.report import ReportError, build_report, report_csv, report_html
+from phonepose.security import Access, AccessDependency
+
+
+def require_everything(access: AccessDependency) -> None:
+    """The report reads every matching trial: the access key, not a viewer's pairing."""
+    if not access.everything:
+        raise HTTPException(status_code=403, detail="the report needs the access key (?key=)")
+
 
 router = APIRouter()
 
@@ -34,30 +42,53 @@ TrackersText = Annotated[
 ]
 
 
-def _report(request: Request, q: str, ids: str, trackers: str) -> dict[str, Any]:
+def _visible(request: Request, access: Access) -> set[str] | None:
+    """The phones whose trials this caller may see: None for all (the access key)."""
+    if access.everything:
+        return None
+    phones: set[str] | None = request.app.state.hub.token_phones(access.token)
+    return phones or set()
+
+
+def _report(request: Request, access: Access, q: str, ids: str, trackers: str) -> dict[str, Any]:
     trial_ids = [i.strip() for i in ids.split(",") if i.strip()]
     try:
-        return build_report(_archive(request), query=q, ids=trial_ids, tracker=trackers or None)
+        return build_report(
+            _archive(request),
+            query=q,
+            ids=trial_ids,
+            tracker=trackers or None,
+            phones=_visible(request, access),
+        )
     except ReportError as error:
         raise HTTPException(status_code=422, detail=str(error)) from None
     except TrialNotFound as error:
         raise HTTPException(status_code=404, detail=str(error)) from None
 
 
-@router.get("/api/report")
+@router.get("/api/report", dependencies=[Depends(require_everything)])
 def report_json(
-    request: Request, q: QueryText = "", ids: IdsText = "", trackers: TrackersText = ""
+    request: Request,
+    access: AccessDependency,
+    q: QueryText = "",
+    ids: IdsText = "",
+    trackers: TrackersText = "",
 ) -> dict[str, Any]:
     """The thesis's Tables 6.2.1–6.2.3 and figures 6.2.1–6.2.4 per tracker, for the trials with
-    ground truth that match ``q`` (or exactly ``ids``)."""
-    return _report(request, q, ids, trackers)
+    ground truth that match ``q`` (or exactly ``ids``). Trial data: the access key sees every
+    trial, a paired viewer's token the trials of its phones."""
+    return _report(request, access, q, ids, trackers)
 
 
-@router.get("/api/report.csv")
+@router.get("/api/report.csv", dependencies=[Depends(require_everything)])
 def report_as_csv(
-    request: Request, q: QueryText = "", ids: IdsText = "", trackers: TrackersText = ""
+    request: Request,
+    access: AccessDependency,
+    q: QueryText = "",
+    ids: IdsText = "",
+    trackers: TrackersText = "",
 ) -> Response:
-    text = report_csv(_report(request, q, ids, trackers))
+    text = report_csv(_report(request, access, q, ids, trackers))
     return Response(
         text,
         media_type="text/csv",
@@ -65,11 +96,15 @@ def report_as_csv(
     )
 
 
-@router.get("/api/report.html")
+@router.get("/api/report.html", dependencies=[Depends(require_everything)])
 def report_as_html(
-    request: Request, q: QueryText = "", ids: IdsText = "", trackers: TrackersText = ""
+    request: Request,
+    access: AccessDependency,
+    q: QueryText = "",
+    ids: IdsText = "",
+    trackers: TrackersText = "",
 ) -> HTMLResponse:
-    return HTMLResponse(report_html(_report(request, q, ids, trackers)))
+    return HTMLResponse(report_html(_report(request, access, q, ids, trackers)))
 
 
 @router.get("/api/pair/qr.svg")
