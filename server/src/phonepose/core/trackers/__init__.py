@@ -11,6 +11,7 @@ from collections.abc import Callable
 import numpy as np
 
 from phonepose.core.quaternion import Array
+from phonepose.core.rest import RestSettings
 from phonepose.core.trackers.base import Tracker
 from phonepose.core.trackers.seed import SeedSettings, SeedTracker
 from phonepose.core.trackers.strapdown import StrapdownSettings, StrapdownTracker
@@ -22,18 +23,32 @@ def _seed(gain: Array, bias: Array) -> Tracker:
     return SeedTracker(SeedSettings(gain=gain, bias=bias))
 
 
-def _strapdown(name: str, **options: object) -> Factory:
+def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
     def factory(gain: Array, bias: Array) -> Tracker:
         settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
-        return StrapdownTracker(settings, name=name)
+        return StrapdownTracker(settings, name=name, version=version)
 
     return factory
 
 
+# Rests held by a hand sway more than a table's: wider than the defaults of ``core.rest``.
+HAND_RESTS = RestSettings(
+    horizontal_acceleration=0.12, vertical_acceleration=0.12, gyroscope_std=0.05
+)
+
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
+    "eskf": (
+        "default: error-state smoother. Hand-robust rests; each move re-propagated from the raw "
+        "gyro at the real sample times and smoothed between its two rests (constant error "
+        "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
+        "velocity; velocity random walk), with the displacement's 1σ. VQF for the live estimate",
+        _strapdown(
+            "eskf", version="eskf-1", orientation="vqf", correction="error_state", rest=HAND_RESTS
+        ),
+    ),
     "smoother": (
-        "default: VQF orientation from gyro and accelerometer, hand-robust rests, each move "
+        "VQF orientation from gyro and accelerometer, hand-robust rests, each move "
         "corrected by a MAP drift model (accelerometer bias, tilt, noise) with 1σ",
         _strapdown("smoother", orientation="vqf", correction="map"),
     ),
@@ -42,14 +57,17 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         _strapdown("smoother-os", orientation="os", correction="map"),
     ),
     "xio": (
-        "x-io Gait-Tracking style: Fusion AHRS, |linear acceleration| threshold for stationary, "
-        "linear velocity de-drift between stationary periods",
+        "x-io Gait-Tracking style: Fusion AHRS, smoothed |linear acceleration| under a hand-sized "
+        "threshold (0.2 m/s², x-io's foot uses 3) for stationary, linear velocity de-drift "
+        "between stationary periods",
         _strapdown(
             "xio",
+            version="2",
             orientation="imufusion",
             correction="linear",
             rest_detector="xio",
             two_sided_attitude=False,
+            gates=False,
         ),
     ),
     SeedTracker.name: (SeedTracker.description, _seed),

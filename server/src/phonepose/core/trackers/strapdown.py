@@ -20,7 +20,7 @@ Frames: device frame in; world z up (the orientation's frame) out. SI units.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -28,6 +28,7 @@ import numpy as np
 from phonepose.core import quaternion as quat
 from phonepose.core.attitude import level, two_sided
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
+from phonepose.core.move_smoother import SmootherSettings, smooth_move
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestDetector, RestSettings, rest_intervals
@@ -42,10 +43,19 @@ class StrapdownSettings:
     gain: Array = field(default_factory=lambda: np.eye(3))  # accelerometer gain, (3, 3)
     bias: Array = field(default_factory=lambda: np.zeros(3))  # m/s², device frame
     orientation: Literal["vqf", "os", "imufusion"] = "vqf"
-    correction: Literal["map", "linear"] = "map"
+    correction: Literal["map", "linear", "error_state"] = "map"
     rest_detector: Literal["hand", "xio"] = "hand"
     rest: RestSettings = field(default_factory=RestSettings)
     drift: DriftSettings = field(default_factory=DriftSettings)
+    smoother: SmootherSettings = field(default_factory=SmootherSettings)
+    start_window: float = 2.3  # s of the rest before a move (error-state smoother)
+    end_window: float = 1.5  # s of the rest after a move, awaited before it is solved
+    # A slow push (minimum jerk) starts with an acceleration that grows smoothly, and the
+    # rest detector's spread test calls its first tenths of a second still. The smoothed world
+    # acceleration leaving the rest's own mean marks where the move really began (and ended).
+    boundary_smoothing: float = 0.2  # s, centred moving average
+    boundary_threshold: float = 0.1  # m/s², |smoothed acceleration − the rest's mean|
+    boundary_search: float = 1.0  # s, how far into a rest its boundary may move
     vqf: OrientationSettings = field(default_factory=OrientationSettings)
     offset_window: float = 1.0  # s of a rest's end used for the next move's offset
     edge_margin: float = 0.15  # s trimmed from each end of a rest (the hand leaving/arriving)
@@ -54,21 +64,27 @@ class StrapdownSettings:
     long_rest: float = 1.5  # s; a candidate this long is a rest whatever the gates say
     minimum_move: float = 0.5  # s; a shorter stir between two rests moves nothing
     two_sided_attitude: bool = True  # re-integrate each move's attitude from both rests
-    # x-io's detector: moving while |f_world − g z| > threshold, held for a margin.
-    xio_threshold: float = 3.0  # m/s²
-    xio_margin: float = 0.1  # s
+    # x-io's detector: moving while |f_world − g z|, smoothed, > threshold, widened by a margin.
+    # x-io's foot threshold is 3 m/s²; a hand's moves reach a few tenths of m/s².
+    xio_threshold: float = 0.3  # m/s²
+    xio_margin: float = 0.2  # s
+    xio_smoothing: float = 0.1  # s, trailing moving average (a tremor cycle)
+    xio_minimum_rest: float = 0.5  # s, a shorter stationary period is ignored
+    # Fusion's levelling gain: lower, it leaves the calibration's tilt in the rests (missed).
+    xio_fusion_gain: float = 0.5  # –, x-io Gait-Tracking's setting
+    gates: bool = True  # check candidate rests against the velocity since the last rest
 
 
 class _Imufusion:
     """x-io Fusion AHRS, sample by sample with the real dt (it takes deg/s and g)."""
 
-    def __init__(self) -> None:
+    def __init__(self, gain: float) -> None:
         import imufusion
 
         self._ahrs = imufusion.Ahrs()
-        self._ahrs.set_settings(
-            imufusion.AhrsSettings(sample_rate=60.0, convention=imufusion.CONVENTION_NWU)
-        )
+        settings = imufusion.AhrsSettings(sample_rate=60.0, convention=imufusion.CONVENTION_NWU)
+        settings.gain = gain
+        self._ahrs.set_settings(settings)
         self._last_t: float | None = None
 
     def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> Array:
@@ -85,21 +101,36 @@ class _Imufusion:
 
 
 class _XioRest:
-    """x-io Gait-Tracking's stationary rule: still while |linear acceleration| < threshold."""
+    """x-io Gait-Tracking's stationary rule, for a hand: moving while the linear acceleration,
+    averaged over ``smoothing`` s, exceeds ``threshold``, widened by ``margin`` s on both sides.
 
-    def __init__(self, threshold: float, margin: float) -> None:
+    A sample's flag is final once ``margin`` s of later samples exist (until then it reads
+    moving), so flags only ever turn to rest, and they do not depend on how blocks are cut.
+    """
+
+    def __init__(self, threshold: float, margin: float, smoothing: float) -> None:
         self.threshold = threshold
         self.margin = margin
+        self.smoothing = smoothing
         self.rest = np.zeros(0, dtype=bool)
-        self._moving_until = -np.inf
+        self._t = np.zeros(0)
+        self._linear = np.zeros((0, 3))
 
-    def update(self, t: Array, linear_norm: Array) -> Array:
-        flags = np.empty(t.shape[0], dtype=bool)
-        for k in range(t.shape[0]):
-            if linear_norm[k] > self.threshold:
-                self._moving_until = t[k] + self.margin
-            flags[k] = t[k] > self._moving_until
-        self.rest = np.concatenate([self.rest, flags])
+    def update(self, t: Array, linear: Array) -> Array:
+        self._t = np.concatenate([self._t, t])
+        self._linear = np.concatenate([self._linear, linear])
+        times, n = self._t, self._t.shape[0]
+        c = np.concatenate([np.zeros((1, 3)), np.cumsum(self._linear, axis=0)])
+        starts = np.searchsorted(times, times - self.smoothing, side="right")
+        count = (np.arange(n) - starts + 1)[:, None]
+        smoothed = (c[np.arange(n) + 1] - c[starts]) / count
+        above = np.linalg.norm(smoothed, axis=1) > self.threshold
+        marks = np.concatenate([[0], np.cumsum(above)])
+        lo = np.searchsorted(times, times - self.margin, side="left")
+        hi = np.searchsorted(times, times + self.margin, side="right")
+        moving = marks[hi] - marks[lo] > 0
+        final = times + self.margin <= times[-1] if n else np.zeros(0, dtype=bool)
+        self.rest = ~moving & final
         return self.rest
 
 
@@ -108,15 +139,22 @@ class StrapdownTracker(Tracker):
     description = "strapdown integration corrected at every rest"
 
     def __init__(
-        self, settings: StrapdownSettings | None = None, *, name: str = "strapdown"
+        self,
+        settings: StrapdownSettings | None = None,
+        *,
+        name: str = "strapdown",
+        version: str = "1",
     ) -> None:
         self.name = name
+        self.version = version
         self.settings = settings or StrapdownSettings()
         s = self.settings
-        self._vqf = FusedOrientation(s.vqf) if s.orientation == "vqf" else None
-        self._imufusion = _Imufusion() if s.orientation == "imufusion" else None
+        # With Fusion, VQF runs beside it only for its gyro-bias estimate: Fusion levels with a
+        # gain of 0.5/s, so an uncorrected 1 °/s bias would hold its tilt ~2° off.
+        self._vqf = FusedOrientation(s.vqf) if s.orientation in ("vqf", "imufusion") else None
+        self._imufusion = _Imufusion(s.xio_fusion_gain) if s.orientation == "imufusion" else None
         self._detector = RestDetector(s.rest)
-        self._xio_rest = _XioRest(s.xio_threshold, s.xio_margin)
+        self._xio_rest = _XioRest(s.xio_threshold, s.xio_margin, s.xio_smoothing)
         # Every sample so far (a trial is minutes: tens of thousands of rows).
         self._t = np.zeros(0)
         self._force_world = np.zeros((0, 3))  # m/s², specific force in the world frame
@@ -125,6 +163,7 @@ class StrapdownTracker(Tracker):
         self._gyroscope = np.zeros((0, 3))  # rad/s, device frame, NaN → 0
         self._gyroscope_bias = np.zeros((0, 3))  # rad/s, the running filter's estimate
         self._calibrated = np.zeros((0, 3))  # m/s², calibrated accelerometer, device frame
+        self._accelerometer_raw = np.zeros((0, 3))  # m/s², as received
         self._orientation_world = np.zeros((0, 4))  # the running filter's, device → world
         self._orientation_final = np.zeros((0, 4))  # held at rests, two-sided in moves
         self._position = np.zeros((0, 3))  # m, world: final where settled, else provisional
@@ -146,17 +185,18 @@ class StrapdownTracker(Tracker):
             if not np.all(np.isfinite(q)):
                 raise ValueError("this tracker needs the OS orientation (os_q* columns)")
             return quat.normalize(q), no_bias
-        if self._imufusion is not None:
-            return self._imufusion.update(samples.t, samples.gyroscope, calibrated), no_bias
         assert self._vqf is not None
+        if self._imufusion is not None:
+            bias = self._vqf.update(samples.t, samples.gyroscope, calibrated).gyroscope_bias
+            corrected = samples.gyroscope - bias
+            return self._imufusion.update(samples.t, corrected, calibrated), bias
         block = self._vqf.update(samples.t, samples.gyroscope, calibrated)
         return block.orientation, block.gyroscope_bias
 
     def _rest_flags(self, samples: Samples, force_world: Array) -> Array:
         """Rest flags of every sample so far, this block's included."""
         if self.settings.rest_detector == "xio":
-            linear = np.linalg.norm(force_world - GRAVITY * UP, axis=1)
-            return self._xio_rest.update(samples.t, linear)
+            return self._xio_rest.update(samples.t, force_world - GRAVITY * UP)
         return self._detector.update(
             samples.t, samples.accelerometer, samples.gyroscope, force_world
         )
@@ -211,6 +251,7 @@ class StrapdownTracker(Tracker):
         self._gyroscope = np.concatenate([self._gyroscope, gyroscope])
         self._gyroscope_bias = np.concatenate([self._gyroscope_bias, gyroscope_bias])
         self._calibrated = np.concatenate([self._calibrated, calibrated])
+        self._accelerometer_raw = np.concatenate([self._accelerometer_raw, samples.accelerometer])
         self._orientation_world = np.concatenate([self._orientation_world, orientation])
         self._orientation_final = np.concatenate([self._orientation_final, orientation])
         self._position = np.concatenate([self._position, np.zeros((len(samples), 3))])
@@ -235,11 +276,22 @@ class StrapdownTracker(Tracker):
         """Final poses of the open end: the last rest held, or the last move integrated."""
         if self._t.shape[0] == 0:
             return Update(poses=Poses.empty())
+        corrections, segments = self._settle(final=True)
         start = self._tail()
-        return Update(poses=Poses.empty(), corrections=(self._correction_from(start),))
+        return Update(
+            poses=Poses.empty(),
+            corrections=(*corrections, self._correction_from(start)),
+            segments=tuple(segments),
+        )
 
     def _candidates(self) -> list[tuple[int, int]]:
-        return rest_intervals(self._flags, self._t, self.settings.rest.minimum_move)
+        intervals = rest_intervals(self._flags, self._t, self.settings.rest.minimum_move)
+        if self.settings.rest_detector != "xio":
+            return intervals
+        # x-io style: every stationary period counts, but a blip is not one (a hand's smooth
+        # move passes under the threshold for a moment at its peak speed).
+        shortest = self.settings.xio_minimum_rest
+        return [(a, b) for a, b in intervals if self._t[b - 1] - self._t[a] >= shortest]
 
     def _accepted_intervals(self) -> list[tuple[int, int]]:
         """Accepted rests with their current extent, trimmed."""
@@ -278,7 +330,7 @@ class StrapdownTracker(Tracker):
         start, _ = self._trim(*candidate)
         closed = candidate[1] < n
         long = self._t[candidate[1] - 1] - self._t[candidate[0]] >= s.long_rest
-        if long:
+        if long or not s.gates:
             return True
         window_stop = self._first_window_stop(start)
         if window_stop >= n and not closed:
@@ -296,7 +348,18 @@ class StrapdownTracker(Tracker):
             return True
         return None if not closed else False
 
-    def _settle(self) -> tuple[list[Correction], list[Segment]]:
+    def _end_window_ready(self, candidate: tuple[int, int]) -> bool:
+        """The error-state smoother waits for ``end_window`` s of the rest after a move."""
+        if self.settings.correction != "error_state":
+            return True
+        n = self._t.shape[0]
+        if candidate[1] < n:
+            return True
+        start, _ = self._trim(*candidate)
+        needed = self._t[start] + self.settings.end_window + self.settings.edge_margin
+        return bool(self._t[n - 1] >= needed)
+
+    def _settle(self, final: bool = False) -> tuple[list[Correction], list[Segment]]:
         """Accept the rests the samples now confirm and solve the move before each."""
         corrections: list[Correction] = []
         segments: list[Segment] = []
@@ -327,6 +390,8 @@ class StrapdownTracker(Tracker):
                 break
             if not verdict:
                 continue
+            if not final and not self._end_window_ready(candidate):
+                break
             if self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move:
                 # Too short to be a move (a twitch): the rest goes on, nothing moved.
                 base = self._position[last_start].copy()
@@ -357,6 +422,8 @@ class StrapdownTracker(Tracker):
     def _solve(self, last: tuple[int, int], rest: tuple[int, int], hold_from: int) -> Segment:
         """The move from the (trimmed) rest ``last`` to the (trimmed) rest ``rest``."""
         s = self.settings
+        if s.correction == "error_state":
+            return self._solve_error_state(last, rest, hold_from)
         rest_start, rest_stop = last
         next_start = rest[0]
         base = self._position[hold_from].copy()
@@ -403,6 +470,105 @@ class StrapdownTracker(Tracker):
             stop=next_start + 1,
             displacement=end - base,
             displacement_sigma=solution.displacement_covariance,
+            path_length=path,
+        )
+
+    def _rounding_step(self, window: slice) -> float:
+        """The browser's rounding step if these accelerometer samples are all rounded, else 0."""
+        values = self._accelerometer_raw[window] / 0.1
+        rounded = bool(np.all(np.abs(values - np.round(values)) < 1e-6))
+        return 0.1 if rounded else 0.0
+
+    def _smoothed_deviation(self, first: int, stop: int, reference: slice) -> Array:
+        """|smoothed accelerometer − its mean over ``reference``| for samples [first, stop).
+
+        In the device frame: a phone at rest reads a constant there, whatever the running
+        filter's tilt does after a move (it re-levels over seconds)."""
+        half = 0.5 * self.settings.boundary_smoothing
+        lo = int(np.searchsorted(self._t, self._t[first] - half, side="left"))
+        hi = int(np.searchsorted(self._t, self._t[stop - 1] + half, side="right"))
+        c = np.concatenate([np.zeros((1, 3)), np.cumsum(self._calibrated[lo:hi], axis=0)])
+        t = self._t[lo:hi]
+        k = np.arange(first, stop) - lo
+        a = np.searchsorted(t, t[k] - half, side="left")
+        b = np.searchsorted(t, t[k] + half, side="right")
+        smoothed = (c[b] - c[a]) / (b - a)[:, None]
+        mean = self._calibrated[reference].mean(axis=0)
+        return np.asarray(np.linalg.norm(smoothed - mean, axis=1))
+
+    def _refine(
+        self, rest_start: int, rest_stop: int, next_start: int, next_stop: int
+    ) -> tuple[int, int]:
+        """Each rest's boundary with the move moved back to where the smoothed acceleration
+        last agreed with the rest's mean (at most ``boundary_search`` s, half the rest)."""
+        s = self.settings
+        t = self._t
+        # The rest before: search its last part; the reference is the part before that.
+        span = min(s.boundary_search, 0.5 * (t[rest_stop - 1] - t[rest_start]))
+        cut = int(np.searchsorted(t, t[rest_stop - 1] - span, side="left"))
+        cut = min(max(cut, rest_start + 1), rest_stop - 1)
+        d = self._smoothed_deviation(cut, rest_stop, slice(rest_start, cut))
+        inside = np.flatnonzero(d <= s.boundary_threshold)
+        stop = cut + int(inside[-1]) + 1 if inside.size else cut + 1
+        # The rest after: its first part, against the part after that (what exists of it).
+        until = min(next_stop, int(np.searchsorted(t, t[next_start] + 2.0 * s.end_window)))
+        span = min(s.boundary_search, 0.5 * (t[until - 1] - t[next_start]))
+        cut = int(np.searchsorted(t, t[next_start] + span, side="right"))
+        cut = max(min(cut, until - 1), next_start + 1)
+        d = self._smoothed_deviation(next_start, cut, slice(cut, until))
+        inside = np.flatnonzero(d <= s.boundary_threshold)
+        start = next_start + int(inside[0]) if inside.size else cut - 1
+        return stop, start
+
+    def _solve_error_state(
+        self, last: tuple[int, int], rest: tuple[int, int], hold_from: int
+    ) -> Segment:
+        """The move smoothed by the error-state model (``core.move_smoother``)."""
+        s = self.settings
+        rest_start, rest_stop = last
+        next_start, next_stop = rest
+        rest_stop, next_start = self._refine(rest_start, rest_stop, next_start, next_stop)
+        base = self._position[hold_from].copy()
+        self._hold(hold_from, rest_stop, base)
+        since = self._t[rest_stop - 1] - s.start_window
+        a = max(rest_start, int(np.searchsorted(self._t, since, side="left")))
+        until = self._t[next_start] + s.end_window
+        e = max(next_start + 1, min(next_stop, int(np.searchsorted(self._t, until, side="left"))))
+        # The gyro bias: the mean rate over both rests (hand sway averages out with time).
+        at_rest = np.concatenate(
+            [self._gyroscope[rest_start:rest_stop], self._gyroscope[next_start:e]]
+        )
+        bias = at_rest.mean(axis=0)
+        span = slice(a, e)
+        held = self._orientation_final[hold_from]
+        start_orientation = level(held, self._calibrated[a:rest_stop].mean(axis=0))
+        settings = replace(s.smoother, rounding_step=self._rounding_step(span))
+        move = smooth_move(
+            self._t[span],
+            self._gyroscope[span] - bias,
+            self._calibrated[span],
+            start_orientation,
+            rest_stop - a,
+            next_start - a,
+            settings,
+        )
+        first = rest_stop - 1
+        self._orientation_final[hold_from:a] = start_orientation
+        self._orientation_final[a : next_start + 1] = move.orientation[: next_start - a + 1]
+        self._orientation_final[next_start:] = move.orientation[next_start - a]
+        local = slice(first - a, next_start - a + 1)
+        self._position[first : next_start + 1] = base + move.position[local]
+        self._velocity[first : next_start + 1] = move.velocity[local]
+        end = self._position[next_start].copy()
+        self._hold(next_start, self._t.shape[0], end)
+        path = float(
+            np.sum(np.linalg.norm(np.diff(self._position[first : next_start + 1], axis=0), axis=1))
+        )
+        return Segment(
+            start=first,
+            stop=next_start + 1,
+            displacement=end - base,
+            displacement_sigma=move.displacement_covariance,
             path_length=path,
         )
 
