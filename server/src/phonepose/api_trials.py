@@ -8,6 +8,7 @@ Storage failures (disk full, folder not writable) answer 507 with the archive's 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Annotated, Any, Literal
@@ -32,9 +33,12 @@ from phonepose.archive import (
 from phonepose.archive_index import Query as TrialQuery
 from phonepose.canonical_csv import CsvFormatError, read_csv
 from phonepose.core import trackers
+from phonepose.security import Access, AccessDependency, access_granted, require_access
 
 MAX_IMPORT_BYTES = 64 * 1024 * 1024  # bytes, the largest CSV accepted for import
 PAGE_MAX = 500  # trials per page at most
+PAGE_ALL = 1_000_000  # "every trial", for a paired viewer's listing filtered afterwards
+DEVICE_HEADER = "X-Phonepose-Device"  # a phone's device token (from welcome), for its calibrations
 TEXT_MAX = 200  # characters of a name or search text
 
 router = APIRouter(tags=["archive"])
@@ -206,6 +210,48 @@ def _attachment(name: str) -> dict[str, str]:
     return {"Content-Disposition": f'attachment; filename="{name}"'}
 
 
+def _need_everything(access: Access) -> None:
+    if not access.everything:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "this needs the access key (?key=)")
+
+
+def _device_access(
+    request: Request,
+    key: Annotated[str | None, Query(max_length=256, description="the access key")] = None,
+    device_token: Annotated[
+        str | None, Query(max_length=256, description="a phone's device token (welcome)")
+    ] = None,
+) -> str | None:
+    """Calibrations: the access key sees every device's (None), a phone only its own (its id).
+
+    With no access key configured the server is open (None). The device token comes from
+    ``?device_token=`` or the X-Phonepose-Device header; its device is checked by the route.
+    """
+    settings = request.app.state.settings
+    if settings.access_key is None:
+        return None
+    presented = key if key is not None else request.headers.get("X-Phonepose-Key")
+    if access_granted(presented, settings):
+        return None
+    token = device_token if device_token is not None else request.headers.get(DEVICE_HEADER)
+    if token:
+        return str(token)
+    raise HTTPException(
+        status.HTTP_403_FORBIDDEN,
+        f"calibrations need the access key or the phone's device token ({DEVICE_HEADER})",
+    )
+
+
+DeviceAccess = Annotated[str | None, Depends(_device_access)]
+
+
+def _check_device(request: Request, token: str | None, device_id: str | None) -> None:
+    if token is None:
+        return
+    if device_id is None or not request.app.state.hub.pairings.device_token_valid(device_id, token):
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "this device token is not for that device")
+
+
 # -- trials ------------------------------------------------------------------------------------
 
 
@@ -216,6 +262,8 @@ def _attachment(name: str) -> dict[str, str]:
 )
 def list_trials(
     archive: ArchiveDependency,
+    access: AccessDependency,
+    request: Request,
     q: Annotated[
         str | None,
         Query(max_length=TEXT_MAX, description="words in name, label, id, phone, tags"),
@@ -246,8 +294,15 @@ def list_trials(
         limit=limit,
         offset=offset,
     )
-    found, total = archive.search(query)
-    return {"trials": found, "total": total, "limit": limit, "offset": offset}
+    if access.everything:
+        found, total = archive.search(query)
+        return {"trials": found, "total": total, "limit": limit, "offset": offset}
+    # A paired viewer: the trials of its phones only (few, so filtered here, then paged).
+    visible = request.app.state.hub.token_phones(access.token) or set()
+    every, _ = archive.search(dataclasses.replace(query, limit=PAGE_ALL, offset=0))
+    mine = [meta for meta in every if meta.get("phone_id") in visible]
+    page = mine[offset : offset + limit]
+    return {"trials": page, "total": len(mine), "limit": limit, "offset": offset}
 
 
 @router.post(
@@ -267,10 +322,12 @@ def list_trials(
 async def import_trial(
     request: Request,
     archive: ArchiveDependency,
+    access: AccessDependency,
     name: Annotated[str, Query(max_length=TEXT_MAX, description="the trial's name")] = "",
 ) -> dict[str, Any]:
     """The request body is the CSV (t, ax..az, wx..wz, optional os_q*, la*, truth px..pz and
     qw..qz). A truth trajectory is stored beside the trial (meta.truth.kind "trajectory")."""
+    _need_everything(access)
     body = await request.body()
     if len(body) > MAX_IMPORT_BYTES:
         raise HTTPException(413, "the CSV is over 64 MiB")
@@ -293,6 +350,7 @@ async def import_trial(
 
 @router.get(
     "/api/trials/{trial_id}",
+    dependencies=[Depends(require_access)],
     summary="A trial's metadata",
     response_model=TrialMeta,
     responses=NOT_FOUND,
@@ -304,6 +362,7 @@ def trial_meta(trial_id: TrialId, archive: ArchiveDependency) -> dict[str, Any]:
 
 @router.delete(
     "/api/trials/{trial_id}",
+    dependencies=[Depends(require_access)],
     status_code=status.HTTP_204_NO_CONTENT,
     summary="Delete a trial with its results",
     responses={**NOT_FOUND, 409: {"description": "the trial is being recorded"}},
@@ -316,6 +375,7 @@ def delete_trial(trial_id: TrialId, archive: ArchiveDependency) -> Response:
 
 @router.get(
     "/api/trials/{trial_id}/samples.jsonl",
+    dependencies=[Depends(require_access)],
     summary="The stored batches, exactly as received (JSON lines)",
     response_class=FileResponse,
     responses={**NOT_FOUND, 200: {"content": {"application/x-ndjson": {}}}},
@@ -329,6 +389,7 @@ def trial_samples(trial_id: TrialId, archive: ArchiveDependency) -> FileResponse
 
 @router.get(
     "/api/trials/{trial_id}/trial.csv",
+    dependencies=[Depends(require_access)],
     summary="The trial as a canonical CSV",
     response_class=Response,
     responses={
@@ -348,6 +409,7 @@ def trial_csv(trial_id: TrialId, archive: ArchiveDependency) -> Response:
 
 @router.get(
     "/api/trials/{trial_id}/trial.zip",
+    dependencies=[Depends(require_access)],
     summary="Everything of a trial as a ZIP",
     response_class=Response,
     responses={**NOT_FOUND, 200: {"content": {"application/zip": {}}}},
@@ -365,6 +427,7 @@ def trial_zip(trial_id: TrialId, archive: ArchiveDependency) -> Response:
 
 @router.get(
     "/api/trials/{trial_id}/runs",
+    dependencies=[Depends(require_access)],
     summary="The tracker runs stored for a trial",
     response_model=RunList,
     responses=NOT_FOUND,
@@ -392,6 +455,7 @@ RUN_RESPONSES: Responses = {
 
 @router.post(
     "/api/trials/{trial_id}/runs",
+    dependencies=[Depends(require_access)],
     summary="Run a tracker over a trial (stored; computed only when needed)",
     response_model=Run,
     responses=RUN_RESPONSES,
@@ -413,6 +477,7 @@ def create_run(
 
 @router.get(
     "/api/trials/{trial_id}/runs/{tracker}",
+    dependencies=[Depends(require_access)],
     summary="A tracker's run over a trial (computed and stored on first request)",
     response_model=Run,
     responses=RUN_RESPONSES,
@@ -432,9 +497,12 @@ def get_run(trial_id: TrialId, tracker: TrackerName, archive: ArchiveDependency)
     response_model=CalibrationList,
 )
 def list_calibrations(
+    request: Request,
     archive: ArchiveDependency,
+    token: DeviceAccess,
     device: Annotated[str | None, Query(max_length=DEVICE_ID_MAX, description="device_id")] = None,
 ) -> dict[str, Any]:
+    _check_device(request, token, device)
     with _http_errors():
         current = archive.current_calibrations()
         if device is not None:
@@ -448,9 +516,13 @@ def list_calibrations(
     response_model=CalibrationSummary,
     responses={404: {"description": "no such calibration"}},
 )
-def get_calibration(calibration_id: CalibrationId, archive: ArchiveDependency) -> dict[str, Any]:
+def get_calibration(
+    request: Request, calibration_id: CalibrationId, archive: ArchiveDependency, token: DeviceAccess
+) -> dict[str, Any]:
     with _http_errors():
-        return archive.calibration(calibration_id)
+        found = archive.calibration(calibration_id)
+    _check_device(request, token, found.get("device_id"))
+    return found
 
 
 @router.put(
@@ -463,8 +535,11 @@ def choose_calibration(
     device_id: Annotated[str, PathParameter(min_length=1, max_length=DEVICE_ID_MAX)],
     choice: Annotated[ChooseCalibration, Body()],
     archive: ArchiveDependency,
+    request: Request,
+    token: DeviceAccess,
 ) -> dict[str, Any]:
     """The device's next trials use it (a phone's trial_start may still name another)."""
+    _check_device(request, token, device_id)
     if choice.calibration_id is not None and not CALIBRATION_ID_PATTERN.fullmatch(
         choice.calibration_id
     ):

@@ -14,7 +14,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from phonepose import __version__, api_trials, security, viewer_routes
-from phonepose.archive import Archive
+from phonepose.archive import Archive, ArchiveError
 from phonepose.core import trackers
 from phonepose.live import Hub, LiveLimits
 from phonepose.pairing import Pairings
@@ -23,7 +23,6 @@ from phonepose.settings import Settings
 NOT_BUILT = """<!doctype html><html><head><meta charset="utf-8"><title>phonepose</title></head>
 <body><h1>phonepose</h1><p>The web app is not built. Run <code>make run</code> (it builds it) or
 <code>cd web && npm ci && npm run build</code>.</p></body></html>"""
-
 
 
 def _hub(request: Request) -> Hub:
@@ -90,6 +89,17 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
     app.state.archive = archive
     app.state.hub = hub
     security.install(app, settings)  # headers, origins, size and connection limits
+
+    def viewer_may_see(token: str, trial_id: str | None) -> bool:
+        if trial_id is None:
+            return hub.pairings.may_see(token, None)
+        try:
+            phone_id = archive.meta(trial_id).get("phone_id")
+        except ArchiveError:
+            return False
+        return isinstance(phone_id, str) and hub.pairings.may_see(token, phone_id)
+
+    security.set_token_checker(app, viewer_may_see)
     app.include_router(viewer_routes.router)  # the report and the pairing QR code
     app.include_router(api_trials.router)  # trials, runs, calibrations (the archive)
 
@@ -107,8 +117,13 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
         }
 
     @app.get("/api/phones")
-    def list_phones(hub: HubDependency) -> dict[str, Any]:
-        return hub.phones_message()
+    def list_phones(hub: HubDependency, access: security.AccessDependency) -> dict[str, Any]:
+        """The phones connected or holding a trial (a paired viewer: its phones only)."""
+        message = hub.phones_message()
+        if not access.everything:
+            visible = hub.token_phones(access.token) or set()
+            message["phones"] = [p for p in message["phones"] if p["phone_id"] in visible]
+        return message
 
     if ca_certificate is not None:
         certificate = ca_certificate

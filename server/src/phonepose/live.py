@@ -625,6 +625,8 @@ class Hub:
             ),
             "calibration": self._current_calibration(phone.phone_id),
             "paired": paired,
+            # The phone's credential for its own calibrations over REST (X-Phonepose-Device).
+            "device_token": self.pairings.device_token(phone.phone_id),
         }
 
     def _calibration_for(

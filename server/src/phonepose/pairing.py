@@ -13,6 +13,8 @@ either page and a restart of the server.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import logging
 import os
@@ -53,7 +55,25 @@ class Pairings:
         self.path = path
         self._by_token: dict[str, ViewerSession] = {}
         self._by_code: dict[str, ViewerSession] = {}
+        self._secret = secrets.token_bytes(32)  # signs device tokens; kept with the sessions
         self._load()
+        if self.path is not None and not self.path.is_file():
+            self._save()  # keep the secret, so device tokens survive a restart
+
+    def device_token(self, device_id: str) -> str:
+        """A phone's own credential for its calibrations over REST (given in ``welcome``)."""
+        digest = hmac.new(self._secret, device_id.encode("utf-8"), hashlib.sha256).digest()
+        return digest[:18].hex()
+
+    def device_token_valid(self, device_id: str, token: str | None) -> bool:
+        return bool(token) and hmac.compare_digest(self.device_token(device_id), str(token))
+
+    def may_see(self, token: str, phone_id: str | None) -> bool:
+        """May this viewer token see this phone's data (None: is the token known at all)?"""
+        session = self._by_token.get(token)
+        if session is None or not secrets.compare_digest(session.token, token):
+            return False
+        return phone_id is None or phone_id in session.phones
 
     def session(self, token: str | None) -> ViewerSession:
         """The session of this token, or a new one when the token is unknown or absent."""
@@ -104,6 +124,8 @@ class Pairings:
             return
         try:
             data = json.loads(self.path.read_text(encoding="utf-8"))
+            if isinstance(data.get("secret"), str):
+                self._secret = bytes.fromhex(data["secret"])
             for item in data["sessions"]:
                 self._add(
                     ViewerSession(
@@ -122,7 +144,10 @@ class Pairings:
     def _save(self) -> None:
         if self.path is None:
             return
-        data = {"sessions": [s.to_json() for s in self._by_token.values()]}
+        data = {
+            "secret": self._secret.hex(),
+            "sessions": [s.to_json() for s in self._by_token.values()],
+        }
         temporary = self.path.with_name(self.path.name + ".tmp")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
