@@ -253,7 +253,9 @@ def test_calibration_wizard_refuses_a_wrong_pose_then_fits_six_faces(
     print(f"wrong pose: {wrong['feedback']}: {feedback.inner_text()}")
     assert wrong["step"] == 1 and wrong["feedback"] == "wrong" and wrong["progress"] == 0
     assert feedback.get_attribute("data-state") == "wrong"
-    assert "left edge" in feedback.inner_text() and "bottom edge" in feedback.inner_text()
+    # Where it is, which way to turn (a quarter turn in the screen's plane), and what is wanted.
+    text = feedback.inner_text()
+    assert "left edge" in text and "clockwise" in text and "top edge points up" in text
     save_screenshot(page, "phone-wizard-wrong-pose.png")
     complete(1, "bottom_edge")
     complete(2, "left_edge")

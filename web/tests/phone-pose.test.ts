@@ -65,9 +65,15 @@ describe("poses", () => {
     expect(turnHint(tilted("face_up", 5), face)).toBe(""); // within tolerance
     expect(turnHint(tilted("face_up", 20), face)).toBe("Almost: tilt it so the right edge comes down (20° off).");
     expect(turnHint([0, -G * Math.sin(0.4), G * Math.cos(0.4)], face)).toContain("bottom edge comes down");
-    const hint = turnHint(up("left_edge"), POSES.bottom_edge);
-    expect(hint).toContain("It is standing on its left edge.");
-    expect(hint).toContain("bottom edge");
+    // Standing on its left edge the top edge points left: clockwise brings it up.
+    expect(turnHint(up("left_edge"), POSES.bottom_edge)).toBe(
+      "It is standing on its left edge; turn it clockwise (as you look at the screen) until the top edge points up.",
+    );
+    expect(turnHint(up("right_edge"), POSES.bottom_edge)).toContain("counter-clockwise");
+    expect(turnHint(up("face_down"), POSES.face_up)).toContain("turn it over until the screen faces up");
+    expect(turnHint(up("face_up"), POSES.bottom_edge)).toBe(
+      "It is lying face up; tip it until the top edge points up.",
+    );
     expect(angleBetween(up("face_up"), up("face_down"))).toBeCloseTo(180);
   });
 });

@@ -387,6 +387,7 @@ function startCalibration(): void {
   wizard.begin();
   // The calibration trial records raw readings: the server fits them, so none is applied.
   startRecording("calibration", { name: "calibration", calibrationId: "none" });
+  ui.wizard.scrollIntoView({ block: "start" }); // the wizard gets the whole screen
 }
 
 ui.trialStart.addEventListener("click", startTrial);
@@ -673,14 +674,19 @@ function renderTrial(): void {
   const showResult = stopped !== null && stopped.kind === "trial" && !state.recording;
   ui.trialResult.hidden = !showResult && !recordingTrial;
   if (recordingTrial) {
+    delete ui.trialResult.dataset["trialId"];
     const still = state.lastPose?.rest;
     ui.trialResult.dataset["state"] = "recording";
     ui.trialResult.textContent = `Recording${still === undefined ? "" : still ? " · still" : " · moving"}… ${state.samplesSent} samples.`;
     return;
   }
   if (!showResult) return;
-  ui.trialResult.dataset["state"] = "result";
-  ui.trialResult.replaceChildren(...resultRows(stopped));
+  if (ui.trialResult.dataset["trialId"] !== stopped.trialId) {
+    ui.trialResult.dataset["trialId"] = stopped.trialId;
+    ui.trialResult.replaceChildren(...resultRows(stopped));
+    ui.trialResult.dataset["state"] = "result";
+    ui.trialResult.scrollIntoView({ block: "nearest" }); // below the form on a small phone
+  }
 }
 
 function resultRows(stopped: StoppedTrial): HTMLElement[] {
@@ -835,7 +841,8 @@ function calibrationResultRows(summary: CalibrationSummary): HTMLElement[] {
   const verdict = document.createElement("p");
   verdict.className = `verdict ${summary.verdict}`;
   verdict.dataset["testid"] = "calibration-verdict";
-  verdict.textContent = `${summary.verdict.toUpperCase()}: ${summary.verdict_text}`;
+  const text = summary.verdict_text.replace(new RegExp(`^${summary.verdict}:\\s*`, "i"), "");
+  verdict.textContent = `${summary.verdict.toUpperCase()}: ${text}`;
   const table = document.createElement("table");
   table.className = "numbers";
   const header = table.insertRow();

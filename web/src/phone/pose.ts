@@ -27,6 +27,8 @@ export interface Pose {
   title: string;
   /** How to place the phone, in plain words. */
   instruction: string;
+  /** What points up when it is right ("the top edge points up"). */
+  goal: string;
 }
 
 export const POSES: Readonly<Record<PoseName, Pose>> = {
@@ -35,42 +37,49 @@ export const POSES: Readonly<Record<PoseName, Pose>> = {
     up: [0, 0, 1],
     title: "Face up",
     instruction: "Lay the phone flat on a level table, screen up.",
+    goal: "the screen faces up",
   },
   bottom_edge: {
     name: "bottom_edge",
     up: [0, 1, 0],
     title: "On its bottom edge",
     instruction: "Stand the phone upright on its bottom edge, screen toward you; lean it on something.",
+    goal: "the top edge points up",
   },
   left_edge: {
     name: "left_edge",
     up: [1, 0, 0],
     title: "On its left edge",
     instruction: "Stand the phone on its left edge (sideways), screen toward you; lean it on something.",
+    goal: "the right edge points up",
   },
   face_up_again: {
     name: "face_up_again",
     up: [0, 0, 1],
     title: "Face up again",
     instruction: "Lay the phone flat on the table again, screen up.",
+    goal: "the screen faces up",
   },
   face_down: {
     name: "face_down",
     up: [0, 0, -1],
     title: "Face down",
     instruction: "Lay the phone flat, screen down (on a soft cloth).",
+    goal: "the screen faces down",
   },
   top_edge: {
     name: "top_edge",
     up: [0, -1, 0],
     title: "On its top edge",
     instruction: "Stand the phone upside down on its top edge; lean it on something.",
+    goal: "the bottom edge points up",
   },
   right_edge: {
     name: "right_edge",
     up: [-1, 0, 0],
     title: "On its right edge",
     instruction: "Stand the phone on its right edge (sideways the other way); lean it on something.",
+    goal: "the left edge points up",
   },
 };
 
@@ -137,13 +146,34 @@ const HIGH_PART: Record<"x" | "y" | "z", [string, string]> = {
 };
 
 /**
+ * The way to turn, far off: the reading must go from `a` to the pose's axis, about k = â × d
+ * (device frame); the phone itself turns the other way about k. Along the screen's normal that is
+ * a turn in the screen's plane: k_z > 0 means clockwise as you look at the screen.
+ */
+function turnWay(a: Readonly<Vector3>, pose: Pose): string {
+  const n = norm(a);
+  const d = pose.up;
+  const k: Vector3 = [
+    (a[1] * d[2] - a[2] * d[1]) / n,
+    (a[2] * d[0] - a[0] * d[2]) / n,
+    (a[0] * d[1] - a[1] * d[0]) / n,
+  ];
+  const size = norm(k);
+  if (size < 0.2) return "turn it over"; // opposite: any axis will do
+  if (Math.abs(k[2]) / size > 0.9) {
+    return `turn it ${k[2] > 0 ? "clockwise" : "counter-clockwise"} (as you look at the screen)`;
+  }
+  return "tip it";
+}
+
+/**
  * Which way to turn the phone from reading `a` into `pose`, in plain words: a description of the
  * current position and the pose's instruction when far off; the part to lower when close.
  */
 export function turnHint(a: Readonly<Vector3>, pose: Pose, settings = DEFAULT_POSE_SETTINGS): string {
   const angle = angleBetween(a, pose.up);
   if (angle <= settings.poseTolerance) return "";
-  if (angle > 45) return `It is ${describeReading(a)}. ${pose.instruction}`;
+  if (angle > 45) return `It is ${describeReading(a)}; ${turnWay(a, pose)} until ${pose.goal}.`;
   // Close: the largest component across the wanted axis shows which part is too high.
   const n = norm(a);
   const unit: Vector3 = [a[0] / n, a[1] / n, a[2] / n];
