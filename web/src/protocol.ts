@@ -132,6 +132,8 @@ export interface WelcomeMessage {
   calibration?: CalibrationSummary | null;
   /** The phone is paired with a viewer. */
   paired?: boolean;
+  /** The phone's credential for its own calibrations over REST (header X-Phonepose-Device). */
+  device_token?: string;
 }
 
 /** A fitted accelerometer calibration, as the server keeps it. */
@@ -577,6 +579,8 @@ function check(data: JsonObject): ServerMessage {
       }
       const paired = nullableBoolean(data, "paired");
       if (paired !== undefined) message.paired = paired;
+      const deviceToken = nullableString(data, "device_token");
+      if (deviceToken !== null) message.device_token = deviceToken;
       return message;
     }
     case "trial_started": {
