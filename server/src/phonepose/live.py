@@ -20,10 +20,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import enum
+import functools
 import logging
 import secrets
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,6 +73,10 @@ EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer befor
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
 MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
 REAP_INTERVAL_S = 1.0  # s between checks for timed-out phones and abandoned trials
+# Threads that write and fsync batches. An fsync takes milliseconds, and the file system
+# commits concurrent ones together, so many phones' fsyncs in parallel cost little more than
+# one; on the event loop they would queue behind each other and stall every connection.
+STORAGE_THREADS = 64
 
 CLOSE_PROTOCOL_VERSION = 4002
 CLOSE_FORBIDDEN = 4003
@@ -333,6 +339,7 @@ class Hub:
         self.limits = limits or LiveLimits()
         self.phones: dict[str, Phone] = {}
         self.viewers: set[Viewer] = set()
+        self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
 
     # -- access ----------------------------------------------------------------------------
 
@@ -850,8 +857,11 @@ class Hub:
             )
         received = _now_ms()
         raw = [sample.model_dump(exclude_none=True) for sample in batch.samples]
+        store = functools.partial(trial.writer.append, batch.seq, raw, received_ms=int(received))
         try:
-            trial.writer.append(batch.seq, raw, received_ms=int(received))
+            # One connection's messages are handled in order, so its trial's appends never
+            # overlap; other phones go on meanwhile.
+            await asyncio.get_running_loop().run_in_executor(self._storage, store)
         except ArchiveError as error:
             raise ProtocolError("storage", str(error), seq=batch.seq) from None
         trial.next_seq = batch.seq + 1
@@ -1027,6 +1037,7 @@ class Hub:
         for phone in self.phones.values():
             if phone.trial is not None:
                 self._close_trial(phone, status=status)
+        self._storage.shutdown(wait=True)
 
 
 def _empty_series() -> dict[str, list[Any]]:
