@@ -111,9 +111,19 @@ export function storeUseCalibration(use: boolean): void {
   }
 }
 
+/** The REST headers of a phone: its device token (from welcome) lets it see its own calibrations. */
+function headers(deviceToken: string | null): Record<string, string> {
+  return deviceToken ? { "X-Phonepose-Device": deviceToken } : {};
+}
+
 /** The server's calibrations of a device, newest first; throws with a plain message. */
-export async function fetchCalibrations(deviceId: string): Promise<CalibrationSummary[]> {
-  const response = await fetch(`/api/calibrations?device=${encodeURIComponent(deviceId)}`);
+export async function fetchCalibrations(
+  deviceId: string,
+  deviceToken: string | null,
+): Promise<CalibrationSummary[]> {
+  const response = await fetch(`/api/calibrations?device=${encodeURIComponent(deviceId)}`, {
+    headers: headers(deviceToken),
+  });
   if (!response.ok) throw new Error(`the server answered ${response.status}`);
   const body = (await response.json()) as { calibrations?: unknown };
   if (!Array.isArray(body.calibrations)) throw new Error("the server sent no list");
@@ -129,10 +139,14 @@ export async function fetchCalibrations(deviceId: string): Promise<CalibrationSu
 }
 
 /** Makes an old calibration the device's current one on the server. */
-export async function chooseCalibration(deviceId: string, calibrationId: string): Promise<void> {
+export async function chooseCalibration(
+  deviceId: string,
+  calibrationId: string,
+  deviceToken: string | null,
+): Promise<void> {
   const response = await fetch(`/api/devices/${encodeURIComponent(deviceId)}/calibration`, {
     method: "PUT",
-    headers: { "content-type": "application/json" },
+    headers: { "content-type": "application/json", ...headers(deviceToken) },
     body: JSON.stringify({ calibration_id: calibrationId }),
   });
   if (!response.ok) throw new Error(`the server answered ${response.status}`);

@@ -479,7 +479,7 @@ async function showChoices(): Promise<void> {
   ui.choices.replaceChildren(listItem("Loading…"));
   let found: CalibrationSummary[];
   try {
-    found = await fetchCalibrations(deviceId);
+    found = await fetchCalibrations(deviceId, session.deviceToken);
   } catch (error) {
     ui.choices.replaceChildren(listItem(`Could not load the list: ${String(error)}`));
     return;
@@ -503,7 +503,7 @@ async function showChoices(): Promise<void> {
 
 async function choose(summary: CalibrationSummary): Promise<void> {
   try {
-    await chooseCalibration(deviceId, summary.calibration_id);
+    await chooseCalibration(deviceId, summary.calibration_id, session.deviceToken);
   } catch (error) {
     notice = `Could not choose that calibration: ${String(error)}`;
     render();
@@ -537,7 +537,8 @@ async function probeServer(): Promise<void> {
 }
 
 window.setInterval(() => {
-  if (state.connection !== "open") void probeServer();
+  // While the socket reconnects, its attempts are the probe (each failed fetch is a console line).
+  if (state.connection === "closed") void probeServer();
 }, HEALTH_INTERVAL);
 
 // ---------------------------------------------------------------------------- PWA
@@ -640,7 +641,7 @@ function connectionText(): string {
 function noServerText(): string {
   const waiting = connectingSince !== null && Date.now() - connectingSince > NO_SERVER_AFTER;
   const unreachable = state.serverReachable === false;
-  if (state.connection === "open" || !(unreachable || (state.recording && waiting))) return "";
+  if (state.connection === "open" || !(unreachable || waiting)) return "";
   const backlogText =
     state.backlog > 0
       ? ` ${state.backlog} samples wait on this phone and go as soon as it is back.`

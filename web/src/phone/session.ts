@@ -203,6 +203,8 @@ export class PhoneSession {
   serverCalibration: CalibrationSummary | null | undefined = undefined;
   /** welcome.paired; null when the server does not say. */
   paired: boolean | null = null;
+  /** welcome.device_token: shows this phone's own calibrations over REST. */
+  deviceToken: string | null = null;
   /** trial_started.calibration_id: the calibration the server applies to this trial. */
   trialCalibrationId: string | null = null;
   /** Tape-measure readings of the current (or last) trial, by index. */
@@ -583,6 +585,7 @@ export class PhoneSession {
       case "welcome":
         if (message.calibration !== undefined) this.serverCalibration = message.calibration;
         this.paired = message.paired ?? null;
+        this.deviceToken = message.device_token ?? this.deviceToken;
         this.onWelcome(message);
         break;
       case "trial_started":
