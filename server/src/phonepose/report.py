@@ -478,7 +478,8 @@ def report_html(report: dict[str, Any]) -> str:
     # are laid out with plain HTML attributes (which also survive the file being saved).
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
-        "<title>phonepose report</title></head><body><h1>phonepose report</h1>",
+        "<title>phonepose report</title><link rel='icon' href='data:,'>",
+        "</head><body><h1>phonepose report</h1>",
         f"<p>Query: <code>{html.escape(report['query'] or '(all trials with truth)')}</code>; "
         f"{len(report['trial_ids'])} trials.</p><p>{html.escape(report['method'])}</p>",
     ]

@@ -6,6 +6,7 @@
 
 import "../trials/pages.css";
 import { getJson, showError, trackers as fetchTrackers } from "../trials/api";
+import { withAccess } from "../viewer/access";
 
 interface ReportRow {
   trial: number;
@@ -215,8 +216,8 @@ function parameters(): URLSearchParams {
 async function compute(): Promise<void> {
   const search = parameters();
   history.replaceState(null, "", `?${search.toString()}`);
-  element<HTMLAnchorElement>("report-csv").href = `/api/report.csv?${search.toString()}`;
-  element<HTMLAnchorElement>("report-html").href = `/api/report.html?${search.toString()}`;
+  element<HTMLAnchorElement>("report-csv").href = withAccess(`/api/report.csv?${search.toString()}`);
+  element<HTMLAnchorElement>("report-html").href = withAccess(`/api/report.html?${search.toString()}`);
   errorBox.hidden = true;
   loading = true;
   status.textContent = "computing…";

@@ -3,6 +3,8 @@
  * here for the pages; the server's OpenAPI schema (/docs) is the reference.
  */
 
+import { accessHeaders } from "../viewer/access";
+
 export interface Truth {
   kind: string;
   distance_m?: number;
@@ -90,8 +92,13 @@ async function problem(response: Response): Promise<ApiError> {
   return new ApiError(response.status, detail);
 }
 
+/** fetch with the access key or viewer token the server asks for trial data. */
+export function request(url: string, init: RequestInit = {}): Promise<Response> {
+  return fetch(url, { ...init, headers: { ...accessHeaders(), ...(init.headers as Record<string, string> | undefined) } });
+}
+
 export async function getJson<T>(url: string, init?: RequestInit): Promise<T> {
-  const response = await fetch(url, init);
+  const response = await request(url, init);
   if (!response.ok) throw await problem(response);
   return (await response.json()) as T;
 }
@@ -138,13 +145,13 @@ export function rerun(trialId: string, tracker: string): Promise<Run> {
 }
 
 export async function deleteTrial(trialId: string): Promise<void> {
-  const response = await fetch(trialUrl(trialId), { method: "DELETE" });
+  const response = await request(trialUrl(trialId), { method: "DELETE" });
   if (!response.ok && response.status !== 404) throw await problem(response);
 }
 
 /** The raw samples as stored (JSON lines: one batch a line). */
 export async function samples(trialId: string): Promise<RawSample[]> {
-  const response = await fetch(trialUrl(trialId, "/samples.jsonl"));
+  const response = await request(trialUrl(trialId, "/samples.jsonl"));
   if (!response.ok) throw await problem(response);
   const text = await response.text();
   const out: RawSample[] = [];

@@ -15,6 +15,7 @@ import { PoseInterpolator } from "../viewer/interpolation";
 import { PathTrack } from "../viewer/path-track";
 import { TimePlots } from "../viewer/plots";
 import { paletteColour, SceneView, type CameraMode } from "../viewer/scene-view";
+import { withAccess } from "../viewer/access";
 import { wireQuaternion } from "../viewer/scene-frame";
 import {
   created,
@@ -165,9 +166,9 @@ function showMeta(trial: TrialMeta): void {
   metaRow(list, "Tags", (trial.tags ?? []).join(", ") || "–");
   const hidden = trial.hidden_intervals ?? [];
   if (hidden.length) metaRow(list, "Page hidden", hidden.map(([a, b]) => `${a.toFixed(1)}–${b.toFixed(1)} s`).join(", "));
-  element<HTMLAnchorElement>("download-csv").href = trialUrl(trial.trial_id, "/trial.csv");
-  element<HTMLAnchorElement>("download-jsonl").href = trialUrl(trial.trial_id, "/samples.jsonl");
-  element<HTMLAnchorElement>("download-zip").href = trialUrl(trial.trial_id, "/trial.zip");
+  element<HTMLAnchorElement>("download-csv").href = withAccess(trialUrl(trial.trial_id, "/trial.csv"));
+  element<HTMLAnchorElement>("download-jsonl").href = withAccess(trialUrl(trial.trial_id, "/samples.jsonl"));
+  element<HTMLAnchorElement>("download-zip").href = withAccess(trialUrl(trial.trial_id, "/trial.zip"));
   element<HTMLElement>("delete-name").textContent = trial.name || trial.trial_id;
 }
 

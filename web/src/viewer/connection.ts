@@ -15,6 +15,7 @@ import {
 } from "../protocol";
 import { PlaybackClock, PoseInterpolator } from "./interpolation";
 import { parseViewerExtra, seriesOf, type Correction, type Measurement, type ViewerWelcome } from "./messages";
+import { accessKey, keepViewerToken, viewerToken } from "./access";
 import { PathTrack } from "./path-track";
 import { SeriesBuffer, type PoseSeries } from "./plot-buffer";
 
@@ -22,7 +23,6 @@ export type ViewerConnectionState = "connecting" | "open" | "reconnecting" | "cl
 
 const RECONNECT_DELAY = 500; // ms, doubles up to MAX_RECONNECT_DELAY
 const MAX_RECONNECT_DELAY = 8000; // ms
-export const TOKEN_KEY = "phonepose.viewer_token";
 const MEASUREMENTS_KEPT = 50; // per phone
 
 /** What the viewer keeps about one phone. */
@@ -137,23 +137,6 @@ export class ViewerStore {
   }
 }
 
-/** localStorage that may be missing (private mode) or full: never throws. */
-function stored(): string | null {
-  try {
-    return localStorage.getItem(TOKEN_KEY);
-  } catch {
-    return null;
-  }
-}
-
-function store(token: string): void {
-  try {
-    localStorage.setItem(TOKEN_KEY, token);
-  } catch {
-    // not kept: the next visit gets a new pair code
-  }
-}
-
 export class ViewerConnection {
   private socket: WebSocket | null = null;
   private attempts = 0;
@@ -165,9 +148,9 @@ export class ViewerConnection {
   /** /ws/viewer with ?token= (kept from the last welcome) and ?key= from the page's URL. */
   url(): string {
     const parameters = new URLSearchParams();
-    const token = stored();
+    const token = viewerToken();
     if (token) parameters.set("token", token);
-    const key = new URLSearchParams(location.search).get("key");
+    const key = accessKey();
     if (key) parameters.set("key", key);
     const query = parameters.toString();
     return socketUrl("/ws/viewer") + (query ? `?${query}` : "");
@@ -213,7 +196,7 @@ export class ViewerConnection {
     const extra = parseViewerExtra(raw);
     if (extra !== null) {
       if (extra.type === "viewer_welcome") {
-        store(extra.viewer_token);
+        keepViewerToken(extra.viewer_token);
         this.store.setWelcome(extra);
       } else if (extra.type === "correction") this.store.addCorrection(extra);
       else this.store.addMeasurement(extra);
