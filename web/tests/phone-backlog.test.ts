@@ -175,6 +175,27 @@ describe("a session restored from the backlog", () => {
     second.dispose();
   });
 
+  it("keeps one clock over a reload: times at or before the last stored one are dropped", async () => {
+    const backend = new MemoryBacklogBackend();
+    const store = new BacklogStore(backend);
+    const server = new FakeServer();
+    const first = new PhoneSession({ url: "ws://x", deviceId: "dev-1", userAgent: "t", transport: server.factory, persistence: store });
+    first.start({}, 1_000_000);
+    first.addSamples([{ t: 50, a: [0, 0, 9.8], la: null, w: null, q: null }]);
+    await settle(store);
+    first.dispose();
+    const found = await store.load();
+    expect(found.snapshot).toMatchObject({ timeOriginMs: 1_000_000, lastT: 50 });
+    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", userAgent: "t", transport: server.factory, persistence: store });
+    second.restore(found.snapshot!, found.batches);
+    // A new page's clock starts near 0; shifted by the origins' difference it goes on from 50 s,
+    // and anything not after the last stored sample is dropped rather than refused by the server.
+    second.addSamples([49.9, 50, 50.1].map((t) => ({ t, a: [0, 0, 9.8] as [number, number, number], la: null, w: null, q: null })));
+    expect(second.samplesSent).toBe(2);
+    expect(second.pending.flatMap((batch) => batch.samples.map((sample) => sample.t))).toEqual([50, 50.1]);
+    second.dispose();
+  });
+
   it("forgets the backlog when the trial is stopped", async () => {
     const backend = new MemoryBacklogBackend();
     const store = new BacklogStore(backend);
