@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 import schemathesis
 from fastapi import FastAPI
+from fastapi.testclient import TestClient
 from fuzzing import profile
 from hypothesis import given
 from schemathesis.checks import not_a_server_error
@@ -108,3 +109,13 @@ def test_no_operation_answers_with_a_server_error(api_schema: Any, method: str, 
         _check(case)
 
     run()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="found by make fuzz: an offset beyond SQLite's 64-bit INTEGER reaches the index "
+    "query and raises OverflowError (500); the route's offset needs an upper bound",
+)
+def test_an_offset_beyond_any_integer_is_refused(app: FastAPI) -> None:
+    client = TestClient(app, raise_server_exceptions=False)
+    assert client.get("/api/trials", params={"offset": 2**63}).status_code == 422
