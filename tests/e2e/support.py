@@ -117,6 +117,7 @@ def running_server(
     http_port: int | None = None,
     https_port: int | None = None,
     log_name: str = "server.log",
+    extra_args: tuple[str, ...] = (),
 ) -> Iterator[Server]:
     """``phonepose serve`` on loopback ports (free ones by default), healthy; stopped by SIGINT
     (then kill). Its archive and certificate live under ``root``, so a second server on the
@@ -147,6 +148,7 @@ def running_server(
     ]
     if tracker:
         command += ["--tracker", tracker]
+    command += list(extra_args)  # e.g. ("--access-key", KEY)
     # The settings read PHONEPOSE_* variables; none of the caller's may reach this server.
     environment = {k: v for k, v in os.environ.items() if not k.startswith("PHONEPOSE_")}
     with found.log.open("wb") as log:

@@ -35,6 +35,7 @@ from .support import (
     axis_angle,
     get_text,
     play,
+    running_server,
     save_screenshot,
     wait_for,
 )
@@ -241,6 +242,61 @@ def test_viewer_keeps_its_pair_code_across_a_reload(
     viewer.reload()
     wait_for(lambda: state(viewer)["pairCode"] is not None, EVENTS_TIMEOUT, "the welcome again")
     assert state(viewer)["pairCode"] == code
+
+
+ACCESS_KEY = "viewer-app-test-key-0123456789"  # the paired server's access key
+PAIR_TIMEOUT = 10.0  # s
+
+
+def test_pairing_a_phone_shows_it_to_that_viewer_only_and_survives_reloads(
+    tmp_path: Path, browser: Browser, console_errors: ConsoleErrors
+) -> None:
+    """A server with an access key: viewers see only the phones paired with their code."""
+    with running_server(tmp_path, extra_args=("--access-key", ACCESS_KEY)) as paired_server:
+        contexts = [browser.new_context(viewport=VIEWPORT) for _ in range(3)]
+        try:
+            mine, other, phone_context = contexts
+            viewer = mine.new_page()
+            console_errors.watch(viewer, "paired viewer")
+            viewer.goto(paired_server.url + "/")
+            wait_for(lambda: state(viewer)["pairCode"] is not None, PAIR_TIMEOUT, "a pair code")
+            code = state(viewer)["pairCode"]
+            assert state(viewer)["access"] == "paired"
+            stranger = other.new_page()
+            console_errors.watch(stranger, "other viewer")
+            stranger.goto(paired_server.url + "/")
+            wait_for(lambda: state(stranger)["pairCode"] is not None, PAIR_TIMEOUT, "its code")
+            assert state(stranger)["pairCode"] != code
+
+            # The phone opens the URL the QR code holds (on loopback: the HTTP phone page).
+            phone = phone_context.new_page()
+            console_errors.watch(phone, "paired phone")
+            sensors = VirtualSensors(phone_context, phone)
+            sensors.enable(turning(0.0))
+            phone.goto(f"{paired_server.url}/phone/?pair={code}")
+            phone.get_by_test_id("start").click()
+            device_id = phone.evaluate("() => window.__phonepose.deviceId")
+            wait_for(lambda: device_id in state(viewer)["phonesSeen"], PAIR_TIMEOUT, "paired")
+            play(sensors, turning, 1.0)
+            assert state(stranger)["phonesSeen"] == []
+            assert all(p["phone_id"] != device_id for p in state(stranger)["phones"])
+
+            # Reload both sides: the same code, still paired.
+            viewer.reload()
+            wait_for(lambda: state(viewer)["pairCode"] is not None, PAIR_TIMEOUT, "the code")
+            assert state(viewer)["pairCode"] == code
+            phone.reload()  # the pair code is kept by the phone page; it resumes its trial
+            resumed = phone.get_by_test_id("start")
+            if resumed.is_enabled():
+                resumed.click()
+            viewer.reload()  # a fresh viewer state: only poses sent after the phone came back
+            wait_for(lambda: device_id in state(viewer)["phonesSeen"], PAIR_TIMEOUT, "still paired")
+            assert state(viewer)["pairCode"] == code
+            assert state(stranger)["phonesSeen"] == []
+            save_screenshot(viewer, "viewer-app-paired.png")
+        finally:
+            for context in contexts:
+                context.close()
 
 
 # -- trials ----------------------------------------------------------------------------------
