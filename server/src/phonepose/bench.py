@@ -1504,17 +1504,27 @@ def speed(args: argparse.Namespace) -> int:
     default = trackers.default_name()
     rows: dict[str, dict[str, float]] = {}
     for name in _tracker_order(trackers.names()):
-        best = math.inf
+        best, best_cpu = math.inf, math.inf
         for _ in range(SPEED_RUNS):
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             replay(recording, name)
             best = min(best, time.perf_counter() - started)
-        rows[name] = {"best_s": best, "samples_per_s": n / best}
-    rate = rows[default]["samples_per_s"]
+            best_cpu = min(best_cpu, time.process_time() - started_cpu)
+        rows[name] = {
+            "best_s": best,
+            "samples_per_s": n / best,
+            "best_cpu_s": best_cpu,
+            "samples_per_cpu_s": n / best_cpu if best_cpu > 0 else math.inf,
+        }
+    # The requirement is per core: judged on this process's CPU time, which a machine shared
+    # with other work does not inflate as it does the wall clock (both are printed).
+    rate = rows[default]["samples_per_cpu_s"]
     passed = rate >= SPEED_REQUIREMENT
     verdict = (
-        f"{'PASS' if passed else 'FAIL'}  {default}: {rate:,.0f} samples/s "
-        f"(requirement ≥ {SPEED_REQUIREMENT:,.0f} on one core)"
+        f"{'PASS' if passed else 'FAIL'}  {default}: {rate:,.0f} samples per CPU second "
+        f"(requirement ≥ {SPEED_REQUIREMENT:,.0f} on one core; wall clock "
+        f"{rows[default]['samples_per_s']:,.0f}/s with a load average of "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
     )
     if args.json:
         sys.stdout.write(
@@ -1536,9 +1546,15 @@ def speed(args: argparse.Namespace) -> int:
         sys.stdout.write(f"phonepose bench speed: {description}, best of {SPEED_RUNS}\n\n")
         sys.stdout.write(
             text_table(
-                ["tracker", "best s", "samples/s"],
+                ["tracker", "best wall s", "samples/s (wall)", "best CPU s", "samples/CPU s"],
                 [
-                    [name, f"{r['best_s']:.3f}", f"{r['samples_per_s']:,.0f}"]
+                    [
+                        name,
+                        f"{r['best_s']:.3f}",
+                        f"{r['samples_per_s']:,.0f}",
+                        f"{r['best_cpu_s']:.3f}",
+                        f"{r['samples_per_cpu_s']:,.0f}",
+                    ]
                     for name, r in rows.items()
                 ],
             )

@@ -11,7 +11,7 @@ from phonepose.core.trackers.seed import GRAVITY, SeedSettings, SeedTracker
 
 
 def _flat(n: int, dt: float, acceleration_x: list[float]) -> Samples:
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=np.float64) * dt
     accelerometer = np.zeros((n, 3))
     accelerometer[:, 2] = GRAVITY
     accelerometer[:, 0] = acceleration_x

@@ -11,8 +11,10 @@ from phonepose.core.calibration import calibrate
 from phonepose.core.orientation import FusedOrientation
 from phonepose.core.rest import RestDetector
 from phonepose.core.samples import Recording
-from phonepose.core.trackers import create
+from phonepose.core.trackers import create, default_name
 from phonepose.core.trackers.base import StartFrame, Trajectory, run
+
+DEFAULT = default_name()
 
 
 def _calibrated(name: str, seed: int) -> tuple[Recording, object]:
@@ -33,16 +35,67 @@ def _endpoint_error(recording: Recording, trajectory: Trajectory) -> float:
     return float(np.linalg.norm(tracked - truth.position(recording.truth.position)[-1]))
 
 
-def test_default_tracker_measures_a_1m_move_to_centimetres() -> None:
+def _errors(name: str, trajectory: str, seeds: range) -> list[float]:
     errors = []
-    for seed in range(4):
-        recording, calibration = _calibrated("line_1m", seed)
-        tracker = create("smoother", gain=calibration.gain, bias=calibration.bias)  # type: ignore[attr-defined]
-        trajectory = run(tracker, recording.samples)
-        assert len(trajectory.segments) == 1
-        errors.append(_endpoint_error(recording, trajectory))
-    # Browser-grade simulation (60 Hz, rounding, hand-held): the benchmark measures ~6 cm.
-    assert float(np.median(errors)) < 0.10
+    for seed in seeds:
+        recording, calibration = _calibrated(trajectory, seed)
+        tracker = create(name, gain=calibration.gain, bias=calibration.bias)  # type: ignore[attr-defined]
+        result = run(tracker, recording.samples)
+        assert len(result.segments) == len(recording.metadata["moves"])  # type: ignore[arg-type]
+        errors.append(_endpoint_error(recording, result))
+    return errors
+
+
+def test_default_tracker_measures_a_1m_move_to_centimetres() -> None:
+    errors = _errors(DEFAULT, "line_1m", range(6))
+    # Browser-grade simulation (60 Hz, rounding, hand-held): the benchmark measures ~2.7 cm.
+    assert float(np.median(errors)) < 0.045
+    assert max(errors) < 0.10
+
+
+def test_default_tracker_follows_the_semicircle_turn() -> None:
+    # The 180° turn makes the gyro's scale and cross-axis errors tilt the phone during the
+    # move; the smoother's matrix-error states remove it (the MAP smoother's median: ~12 cm).
+    errors = _errors(DEFAULT, "semicircle", range(6))
+    assert float(np.median(errors)) < 0.08
+
+
+def test_xio_style_tracker_sees_hand_moves() -> None:
+    # x-io's 3 m/s² foot threshold never saw a hand move; the hand threshold does.
+    errors = _errors("xio", "line_30cm", range(4))
+    assert float(np.median(errors)) < 0.08
+
+
+def test_tape_measure_sigma_is_honest_on_a_small_monte_carlo() -> None:
+    within_1, within_2, moves = 0, 0, 0
+    for seed in range(200, 209):
+        for name in ("line_30cm", "l_shape"):
+            recording, calibration = _calibrated(name, seed)
+            tracker = create(DEFAULT, gain=calibration.gain, bias=calibration.bias)  # type: ignore[attr-defined]
+            result = run(tracker, recording.samples)
+            truth = StartFrame()
+            assert recording.truth.orientation is not None
+            assert recording.truth.position is not None
+            truth.fix(recording.truth.orientation[0], recording.truth.position[0])
+            true_position = truth.position(recording.truth.position)
+            frame = StartFrame()
+            frame.fix(result.poses.orientation[0], result.poses.position[0])
+            for segment in result.segments:
+                true_distance = np.linalg.norm(
+                    true_position[segment.stop - 1] - true_position[segment.start]
+                )
+                displacement = frame.vector(segment.displacement)
+                covariance = frame.covariance(segment.displacement_sigma)
+                unit = displacement / np.linalg.norm(displacement)
+                sigma = float(np.sqrt(unit @ covariance @ unit))
+                error = abs(float(np.linalg.norm(displacement)) - true_distance)
+                within_1 += int(error <= sigma)
+                within_2 += int(error <= 2 * sigma)
+                moves += 1
+    assert moves == 27
+    # Issue target 60–75 % / ≥ 90 % (the benchmark's 700 moves); a loose band for 27 moves.
+    assert 0.45 <= within_1 / moves <= 0.97
+    assert within_2 / moves >= 0.8
 
 
 def test_the_thesis_method_stays_the_baseline() -> None:
@@ -50,7 +103,7 @@ def test_the_thesis_method_stays_the_baseline() -> None:
     for seed in range(4):
         recording, calibration = _calibrated("semicircle", seed)
         best = run(
-            create("smoother", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
+            create(DEFAULT, gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
             recording.samples,
         )
         seed_trajectory = run(
@@ -66,7 +119,7 @@ def test_the_thesis_method_stays_the_baseline() -> None:
     assert np.median(best_errors) < np.median(seed_errors) / 3
 
 
-@pytest.mark.parametrize("name", ["smoother", "xio", "seed"])
+@pytest.mark.parametrize("name", ["eskf", "smoother", "xio", "seed"])
 def test_streaming_equals_batch(name: str) -> None:
     recording, calibration = _calibrated("l_shape", 2)
     gain, bias = calibration.gain, calibration.bias  # type: ignore[attr-defined]
@@ -79,7 +132,7 @@ def test_streaming_equals_batch(name: str) -> None:
 
 def test_hand_held_rests_are_found_and_moves_are_not() -> None:
     recording, calibration = _calibrated("line_1m", 5)
-    tracker = create("smoother", gain=calibration.gain, bias=calibration.bias)  # type: ignore[attr-defined]
+    tracker = create(DEFAULT, gain=calibration.gain, bias=calibration.bias)  # type: ignore[attr-defined]
     rest = tracker.update(recording.samples).poses.rest
     t = recording.samples.t
     # The hand sways by millimetres while "holding still": the rests still count.
@@ -105,7 +158,7 @@ def test_candidate_rests_include_the_cruise_but_not_the_pushes() -> None:
 def test_segments_carry_an_uncertainty() -> None:
     recording, calibration = _calibrated("line_30cm", 1)
     trajectory = run(
-        create("smoother", gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
+        create(DEFAULT, gain=calibration.gain, bias=calibration.bias),  # type: ignore[attr-defined]
         recording.samples,
     )
     (segment,) = trajectory.segments

@@ -99,15 +99,20 @@ def rounding_bias_sigma(spread: Array, step: float) -> Array:
 
 
 def _mean_min(a: Array, b: Array) -> Array:
-    """mean over b of min(a_i, b_j), for every a_i."""
-    return np.asarray(np.minimum(a[:, None], b[None, :]).mean(axis=1))
+    """mean over b of min(a_i, b_j), for every a_i (b sorted ascending)."""
+    below = np.searchsorted(b, a, side="right")  # how many b_j ≤ a_i
+    sums = np.concatenate([[0.0], np.cumsum(b)])
+    return np.asarray((sums[below] + a * (b.shape[0] - below)) / b.shape[0])
 
 
 def _mean_integral_min(a: Array, b: Array) -> Array:
-    """mean over b of ∫₀^{a_i} min(u, b_j) du, for every a_i."""
-    aa, bb = a[:, None], b[None, :]
-    inside = np.where(bb <= aa, bb * aa - 0.5 * bb * bb, 0.5 * aa * aa)
-    return np.asarray(inside.mean(axis=1))
+    """mean over b of ∫₀^{a_i} min(u, b_j) du, for every a_i (b sorted ascending):
+    b_j·a_i − b_j²/2 where b_j ≤ a_i, else a_i²/2."""
+    below = np.searchsorted(b, a, side="right")
+    sums = np.concatenate([[0.0], np.cumsum(b)])
+    squares = np.concatenate([[0.0], np.cumsum(b * b)])
+    above = b.shape[0] - below
+    return np.asarray((a * sums[below] - 0.5 * squares[below] + 0.5 * above * a * a) / b.shape[0])
 
 
 def smooth_move(

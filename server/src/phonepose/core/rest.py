@@ -57,16 +57,25 @@ def _rolling_sum(values: Array, starts: Index) -> Array:
 
 
 def _rolling_max(values: Array, starts: Index) -> Array:
-    """max(values[starts[k] .. k]) for every k (windows of a few dozen samples)."""
+    """max(values[starts[k] .. k]) for every k: a sparse table of maxima over runs of 2^j
+    samples, each window the union of two runs (log₂ of the window's length passes)."""
     n = values.shape[0]
-    longest = int(np.max(np.arange(n) - starts)) + 1 if n else 1
-    out = values.copy()
-    for lag in range(1, longest):
-        shifted = np.concatenate([np.full(lag, -np.inf), values[:-lag]]) if lag < n else None
-        if shifted is None:
-            break
-        inside = np.arange(n) - lag >= starts
-        out = np.where(inside, np.maximum(out, shifted), out)
+    if n == 0:
+        return values.copy()
+    stops = np.arange(n)
+    lengths = stops - starts + 1
+    levels = [values]
+    span = 1
+    while 2 * span <= int(lengths.max()):
+        last = levels[-1]
+        levels.append(np.maximum(last[:-span], last[span:]))
+        span *= 2
+    out = np.empty(n)
+    level = np.floor(np.log2(lengths)).astype(np.int64)
+    for j, table in enumerate(levels):
+        ks = np.flatnonzero(level == j)
+        if ks.size:
+            out[ks] = np.maximum(table[starts[ks]], table[ks - (1 << j) + 1])
     return out
 
 
