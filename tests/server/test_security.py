@@ -96,9 +96,9 @@ class _InlineFinder(HTMLParser):
 
 
 def _pages(repository: Path) -> list[Path]:
-    pages = [repository / "web" / "index.html", repository / "web" / "phone" / "index.html"]
-    dist = repository / "web" / "dist"
-    return pages + sorted(dist.rglob("*.html"))
+    web = repository / "web"
+    sources = [web / "index.html", *sorted(web.glob("*/index.html"))]
+    return sources + sorted((web / "dist").rglob("*.html"))
 
 
 def test_the_web_pages_have_nothing_inline_that_the_policy_blocks(repository: Path) -> None:

@@ -494,7 +494,16 @@ def run(
         wall = max(streaming_end - cpu_before[1], 1e-9) if len(cpu_before) == 2 else float("nan")
         server_cpu = (cpu_after - cpu_before[0]) / wall * 100 if len(cpu_before) == 2 else None
         client_cpu = sum(r["cpu_s"] for r in results) / wall * 100
-        return _figures(phones, seconds, runs, archived, server_cpu, client_cpu, peak, count, wall)
+        result = _figures(
+            phones, seconds, runs, archived, server_cpu, client_cpu, peak, count, wall
+        )
+        if len(cpu_before) == 2 and result["archived"]:
+            # The server's CPU time per stored batch: what capacity comes from, and what
+            # other work on a shared machine does not change much (latency it does).
+            per_batch = (cpu_after - cpu_before[0]) / (result["archived"] / BATCH_SAMPLES)
+            result["server_cpu_ms_per_batch"] = round(per_batch * 1000.0, 3)
+        result["load_average"] = round(os.getloadavg()[0], 2)
+        return result
 
 
 def _archived(url: str, key: str | None, runs: list[dict[str, Any]]) -> dict[str, int]:
@@ -581,6 +590,8 @@ def _text(result: dict[str, Any]) -> str:
             f"{result['peak_rss_mb']} MiB",
             f"load generator CPU   {result['client_cpu_percent']} % of one core in "
             f"{result['client_processes']} process(es); {result['cores']} cores",
+            f"server CPU per batch {result.get('server_cpu_ms_per_batch')} ms; machine load "
+            f"average {result['load_average']}",
             f"errors               {result['errors'] or 'none'}",
         ]
     )
