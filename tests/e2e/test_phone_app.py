@@ -313,13 +313,14 @@ MOVE_M = 1.0  # m
 MOVE_S = 2.0  # s, rest to rest
 REST_BEFORE_S = 2.0
 REST_AFTER_S = 2.5
-# Tolerance on the measured straight distance of the scripted 1 m move. The script has no noise
-# and the tracker sees the move between two confirmed rests, so what is left is: Chromium's
-# rounding of each reading to 0.1 m/s² (±0.05 m/s², zero mean over the ~120 samples of the move:
-# ~0.3 cm), the push clock against the sensor's own 60 Hz clock (one event of 16.7 ms at up to
-# 0.8 m/s: ~1 cm at each end of the move), and the tracker's drift removal at the rests. The
-# benchmark's ideal-sensor runs stay within a few cm on moves of this size; 5 cm still fails on a
-# wrong axis, sign, unit or a doubled integration (those give tens of cm or more).
+# Tolerance on the measured straight distance of the scripted 1 m move: 5 cm. The benchmark
+# (README, "Trackers") gives 5.5 cm median endpoint error on a 1 m line for the default tracker
+# with phone-grade sensor errors (bias, noise, jitter, hand-held rests). A scripted CDP move has
+# none of those; what is left is Chromium's rounding of each reading to 0.1 m/s² (zero mean over
+# the ~120 samples of the move: ~0.3 cm), the push clock against the sensor's own 60 Hz clock
+# (one 16.7 ms event at up to 0.8 m/s: ~1 cm at each end), and the tracker's drift removal at
+# the rests. Measured: 0.04 cm (smoother) and 0.5–2.7 cm (eskf) over runs. 5 cm still fails on
+# a wrong axis, sign, unit or a lost stretch of samples (tens of cm or more).
 DISTANCE_TOLERANCE_M = 0.05
 
 

@@ -437,6 +437,10 @@ window.addEventListener("pagehide", () => {
   void backlog.flush();
   session.dispose();
 });
+// Back from the browser's page cache: the same page, its socket closed by pagehide.
+window.addEventListener("pageshow", (event) => {
+  if (event.persisted) session.open();
+});
 
 // ---------------------------------------------------------------------------- server replies
 
