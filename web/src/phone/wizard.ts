@@ -173,7 +173,9 @@ export class CalibrationWizard {
     const elapsed = sample.t - this.holdStart;
     this.state.progress = Math.min(1, elapsed / this.state.holdSeconds);
     const left = Math.max(0, this.state.holdSeconds - elapsed);
-    this.state.hint = `Hold still: ${Math.ceil(left)} s left.`;
+    // The four-pose method takes each pose as exact, so how far off it sits matters there.
+    const off = reading.angle === null ? "" : ` ${reading.angle.toFixed(1)}° from the exact pose.`;
+    this.state.hint = `Hold still: ${Math.ceil(left)} s left.${off}`;
     if (elapsed >= this.state.holdSeconds) this.completePose(sample.t);
   }
 
