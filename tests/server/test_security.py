@@ -388,3 +388,22 @@ def test_private_keys_are_written_0600(tmp_path: Path) -> None:
     paths.key.chmod(0o644)
     renewed = ensure_certificate(tmp_path, ["127.0.0.1", "localhost", "192.168.9.9"])
     assert stat.S_IMODE(renewed.key.stat().st_mode) == 0o600
+
+
+def test_every_trial_route_needs_the_key_when_one_is_set(tmp_path: Path) -> None:
+    app = create_app(_settings(tmp_path, access_key=KEY))
+    client = TestClient(app)
+    spec = app.openapi()
+    routes = [
+        path.replace("{trial_id}", "20260101-000000-abcdef").replace("{tracker}", "seed")
+        for path, item in spec["paths"].items()
+        if path.startswith("/api/trials") and "get" in item
+    ]
+    assert "/api/trials" in routes and len(routes) >= 5
+    for path in routes:
+        refused = client.get(path)
+        assert refused.status_code == 403, path
+        assert "access key" in refused.json()["detail"], path
+        allowed = client.get(path, headers={"X-Phonepose-Key": KEY})
+        assert allowed.status_code in (200, 404), (path, allowed.status_code)
+        assert client.get(path, params={"key": KEY}).status_code == allowed.status_code
