@@ -210,6 +210,7 @@ def test_live_viewer_renders_turns_the_model_and_shows_every_phone(
     print(f"changed pixels {changed} of {PIXELS[0] * PIXELS[1]}")
     assert changed >= MIN_CHANGED_PIXELS
     assert turned["selected"] == device_id and flat["selected"] == device_id
+    assert turned["restMarkers"] >= 1  # it lay still before turning: a rest on its path
     # Interpolated: drawn a little behind the newest pose, never ahead of it.
     assert turned["displayTime"] is not None and turned["displayTime"] <= turned["pose"]["t"]
     # Handles: phones seen, the chosen phone's pose and path, plots from the pose series.

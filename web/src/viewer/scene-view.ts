@@ -41,6 +41,7 @@ const PROVISIONAL_TINT = 0.45; // provisional points: this far from the phone co
 const GHOST_COLOUR = 0x78909c;
 const REST_COLOUR = 0xffffff;
 const REST_POINT_SIZE = 9; // px
+const PATH_DOT_SIZE = 3; // px
 const FOLLOW_RATE = 0.1; // fraction of the way the camera target moves toward the phone per frame
 const GRID_SIZE = 4; // m
 const GRID_DIVISIONS = 40; // 10 cm squares
@@ -57,6 +58,8 @@ export class PhoneBody {
   readonly line: Line;
   readonly ghost: Line;
   readonly rests: Points;
+  /** The path's points as dots over the line (WebGL lines are 1 px): the same buffers. */
+  readonly dots: Points;
   private readonly full = new Color();
   private readonly pale = new Color();
   private colours = new Float32Array(0);
@@ -84,7 +87,12 @@ export class PhoneBody {
       new PointsMaterial({ color: REST_COLOUR, size: REST_POINT_SIZE, sizeAttenuation: false }),
     );
     this.rests.frustumCulled = false;
-    scene.add(this.model.root, this.line, this.ghost, this.rests);
+    this.dots = new Points(
+      this.line.geometry,
+      new PointsMaterial({ size: PATH_DOT_SIZE, vertexColors: true, sizeAttenuation: false }),
+    );
+    this.dots.frustumCulled = false;
+    scene.add(this.model.root, this.line, this.dots, this.ghost, this.rests);
   }
 
   setPose(q: Readonly<Quaternion>, p: Readonly<Vector3>): void {
@@ -117,6 +125,7 @@ export class PhoneBody {
       geometry.setAttribute("color", new BufferAttribute(this.colours, 3));
       geometry.setDrawRange(0, track.count);
       this.line.geometry = geometry;
+      this.dots.geometry = geometry;
       this.rebuildGhost(track);
       this.drawnTrack = track;
       this.drawnArray = track.positions;
@@ -184,7 +193,7 @@ export class PhoneBody {
   }
 
   dispose(): void {
-    this.scene.remove(this.model.root, this.line, this.ghost, this.rests);
+    this.scene.remove(this.model.root, this.line, this.dots, this.ghost, this.rests);
     this.model.dispose();
     for (const object of [this.line, this.ghost, this.rests]) object.geometry.dispose();
   }
