@@ -6,7 +6,8 @@ temporary archive and state folder), then runs N phones and N viewers over real 
 (so the two are paired, as a phone that scanned the viewer's QR code), starts a trial and
 streams simulated samples (:mod:`phonepose.core.simulate`, phone-grade errors) at 60 Hz, six
 samples a batch every 100 ms, phones spread evenly over the 100 ms. The viewer watches its
-phone only.
+phone only. The server has an access key (``--key``, else a random one); viewers give it only
+with ``--key``, so by default each sees only the phone paired with it.
 
 What it measures, over the streaming time after a warm-up:
 
@@ -35,6 +36,7 @@ import json
 import math
 import multiprocessing
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -121,6 +123,7 @@ class PhoneRun:
     acked: int = 0  # samples, the last ack's count
     batches_sent: int = 0
     acked_seq: int = -1
+    last_ack_s: float = 0.0  # wall clock (time.time) of the last ack
     stopped_samples: int | None = None
     send_ms: dict[int, float] = field(default_factory=dict)  # seq → client clock at send
     broadcast_ms: list[float] = field(default_factory=list)
@@ -177,6 +180,7 @@ async def _phone_loop(ws: Any, run: PhoneRun, stopped: asyncio.Event) -> None:
             if kind == "ack":
                 run.acked = max(run.acked, int(message["samples"]))
                 run.acked_seq = max(run.acked_seq, int(message["seq"]))
+                run.last_ack_s = now / 1000.0
             elif kind == "pose":
                 sent = run.send_ms.get(message["seq"])
                 if sent is not None and sent >= run.warm_until_ms:
@@ -310,6 +314,7 @@ def _run_to_json(run: PhoneRun) -> dict[str, Any]:
         "acked": run.acked,
         "batches_sent": run.batches_sent,
         "acked_seq": run.acked_seq,
+        "last_ack_s": run.last_ack_s,
         "stopped_samples": run.stopped_samples,
         "broadcast_ms": run.broadcast_ms,
         "viewer_ms": run.viewer_ms,
@@ -441,7 +446,10 @@ def run(
     count = workers or max(1, math.ceil(phones / PHONES_PER_WORKER))
     shares = [list(range(phones))[k::count] for k in range(count)]
     with tempfile.TemporaryDirectory(prefix="phonepose-load-") as folder:
-        server = start_server(Path(folder), phones, key, server_args or [], profile)
+        # The server has an access key, as any server on a LAN has; viewers give it only when
+        # asked to (--key), otherwise each sees just the phone paired with it.
+        server_key = key or secrets.token_urlsafe(24)
+        server = start_server(Path(folder), phones, server_key, server_args or [], profile)
         try:
             setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03)
             start_at = time.time() + setup_s + (1.5 if count > 1 else 0.0)
@@ -488,14 +496,14 @@ def run(
             cpu_after = cpu_seconds(server.pid)
             peak = peak_rss_mb(server.pid)
             runs = [r for result in results for r in result["runs"]]
-            archived = _archived(server.url, key, runs)
+            archived = _archived(server.url, server_key, runs)
         finally:
             stop_server(server)
         wall = max(streaming_end - cpu_before[1], 1e-9) if len(cpu_before) == 2 else float("nan")
         server_cpu = (cpu_after - cpu_before[0]) / wall * 100 if len(cpu_before) == 2 else None
         client_cpu = sum(r["cpu_s"] for r in results) / wall * 100
         result = _figures(
-            phones, seconds, runs, archived, server_cpu, client_cpu, peak, count, wall
+            phones, seconds, runs, archived, server_cpu, client_cpu, peak, count, wall, start_at
         )
         if len(cpu_before) == 2 and result["archived"]:
             # The server's CPU time per stored batch: what capacity comes from, and what
@@ -528,6 +536,7 @@ def _figures(
     peak: float,
     workers: int,
     wall: float,
+    start_at: float,
 ) -> dict[str, Any]:
     viewer = [v for r in runs for v in r["viewer_ms"]]
     broadcast = [v for r in runs for v in r["broadcast_ms"]]
@@ -535,6 +544,7 @@ def _figures(
     sent = sum(r["sent"] for r in runs)
     acked = sum(r["acked"] for r in runs)
     stored = sum(archived.get(r["trial_id"] or "", 0) for r in runs)
+    last_ack = max((r["last_ack_s"] for r in runs), default=start_at)
     errors: Counter[str] = Counter()
     for r in runs:
         errors.update(r["errors"])
@@ -553,7 +563,8 @@ def _figures(
         "phones": sustained,
         "phones_requested": phones,
         "seconds": seconds,
-        "samples_per_s": round(sent / wall, 1),
+        # Stored samples over the time from the first batch to the last ack.
+        "samples_per_s": round(stored / max(last_ack - start_at, seconds), 1),
         "p50_ms": _percentile(viewer, 50),
         "p99_ms": _percentile(viewer, 99),
         "broadcast_p50_ms": _percentile(broadcast, 50),
