@@ -113,24 +113,41 @@ class _XioRest:
         self.margin = margin
         self.smoothing = smoothing
         self.rest = np.zeros(0, dtype=bool)
+        self._final = np.zeros(0, dtype=bool)
         self._t = np.zeros(0)
         self._linear = np.zeros((0, 3))
 
     def update(self, t: Array, linear: Array) -> Array:
         self._t = np.concatenate([self._t, t])
         self._linear = np.concatenate([self._linear, linear])
-        times, n = self._t, self._t.shape[0]
-        c = np.concatenate([np.zeros((1, 3)), np.cumsum(self._linear, axis=0)])
+        n = self._t.shape[0]
+        if n == 0:
+            return self.rest
+        # Flags before ``open`` are final; recompute the rest from the samples they depend on.
+        open_ = int(self.rest.shape[0])
+        while open_ > 0 and not self._final[open_ - 1]:
+            open_ -= 1
+        context = self.margin + self.smoothing
+        since = self._t[open_] - context if open_ < n else self._t[-1]
+        lo = int(np.searchsorted(self._t, since, side="left"))
+        times, linear_part = self._t[lo:], self._linear[lo:]
+        m = times.shape[0]
+        c = np.concatenate([np.zeros((1, 3)), np.cumsum(linear_part, axis=0)])
         starts = np.searchsorted(times, times - self.smoothing, side="right")
-        count = (np.arange(n) - starts + 1)[:, None]
-        smoothed = (c[np.arange(n) + 1] - c[starts]) / count
+        count = (np.arange(m) - starts + 1)[:, None]
+        smoothed = (c[np.arange(m) + 1] - c[starts]) / count
         above = np.linalg.norm(smoothed, axis=1) > self.threshold
         marks = np.concatenate([[0], np.cumsum(above)])
-        lo = np.searchsorted(times, times - self.margin, side="left")
-        hi = np.searchsorted(times, times + self.margin, side="right")
-        moving = marks[hi] - marks[lo] > 0
-        final = times + self.margin <= times[-1] if n else np.zeros(0, dtype=bool)
-        self.rest = ~moving & final
+        before = np.searchsorted(times, times - self.margin, side="left")
+        after = np.searchsorted(times, times + self.margin, side="right")
+        moving = marks[after] - marks[before] > 0
+        final = times + self.margin <= times[-1]
+        rest = np.concatenate([self.rest[:open_], np.zeros(n - open_, dtype=bool)])
+        finals = np.concatenate([self._final[:open_], np.zeros(n - open_, dtype=bool)])
+        # Samples in [lo, open_) are final already; their context is only read, not rewritten.
+        rest[open_:] = (~moving & final)[open_ - lo :]
+        finals[open_:] = final[open_ - lo :]
+        self.rest, self._final = rest, finals
         return self.rest
 
 
