@@ -392,8 +392,12 @@ def test_trial_page_downloads_replay_rerun_compare_and_delete(
     wait_for(lambda: len(state(page)["compared"]) == len(trackers), RUN_TIMEOUT * 2, "all runs")
     rows = page.get_by_test_id("compare-row")
     expect(rows).to_have_count(len(trackers))
-    expect(page.locator("[data-testid=compare-top] polyline")).to_have_count(len(trackers))
-    expect(page.locator("[data-testid=compare-side] polyline")).to_have_count(len(trackers))
+    # One path per tracker and the truth (dashed), in both views.
+    expect(page.locator("[data-testid=compare-top] polyline")).to_have_count(len(trackers) + 1)
+    expect(page.locator("[data-testid=compare-side] polyline")).to_have_count(len(trackers) + 1)
+    truth = get_json_url(server, f"/api/trials/{trial_id}/truth")
+    truth_cells = page.get_by_test_id("compare-truth").locator("td").all_inner_texts()
+    assert truth_cells[1] == ", ".join(f"{v:.3f}" for v in truth["p"][-1])
     for k in range(len(trackers)):
         row = rows.nth(k)
         name = row.get_attribute("data-tracker")

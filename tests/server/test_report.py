@@ -180,3 +180,23 @@ def test_report_needs_the_access_key_when_one_is_set(tmp_path: Path) -> None:
         assert client.get(f"{path}?trackers=seed").status_code == 403
         assert client.get(f"{path}?trackers=seed&key={key}").status_code == 200
     assert client.get("/api/pair/qr.svg?data=x").status_code == 200  # no trial data in it
+
+
+def test_truth_trajectory_in_the_start_frame(client: TestClient, tmp_path: Path) -> None:
+    recording = _semicircle(8)
+    trial_id = _import(client, recording, "truth route")
+    response = client.get(f"/api/trials/{trial_id}/truth")
+    assert response.status_code == 200, response.text
+    found = response.json()
+    expected = bench.truth_in_start_frame(recording.truth)
+    assert len(found["p"]) == len(expected)  # under the limit: every point
+    assert found["p"][0] == [float(v) for v in expected[0]]
+    assert found["p"][-1] == [float(v) for v in expected[-1]]
+    assert found["t"][0] == 0.0
+    assert abs(abs(found["p"][-1][1]) - 1.0) < 0.05  # the 1 m chord across the initial x axis
+    samples = Samples.create(np.linspace(0.0, 1.0, 5), np.zeros((5, 3)), np.zeros((5, 3)))
+    archive_id = _live_like_trial(
+        Archive(tmp_path / "recordings"), Recording(samples=samples), name="no truth"
+    )
+    assert client.get(f"/api/trials/{archive_id}/truth").status_code == 404
+    assert client.get("/api/trials/not-an-id/truth").status_code == 404

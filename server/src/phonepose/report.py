@@ -139,6 +139,26 @@ def true_endpoint(recording: Recording, tracked_endpoint: Array) -> tuple[Array,
     return np.vstack([np.zeros(3), end]), end
 
 
+def truth_trajectory(recording: Recording, max_points: int) -> dict[str, Any] | None:
+    """The true positions in the start frame (``bench.truth_in_start_frame``), at most
+    ``max_points`` of them (every k-th, and the last), times from the first sample; None when
+    the recording has no true trajectory."""
+    truth = recording.truth
+    if truth.position is None or truth.orientation is None or len(recording.samples) == 0:
+        return None
+    positions = bench.truth_in_start_frame(truth)
+    t = recording.samples.t - recording.samples.t[0]
+    keep = np.flatnonzero(np.all(np.isfinite(positions), axis=1))
+    if len(keep) == 0:
+        return None
+    step = max(1, math.ceil(len(keep) / max(2, max_points - 1)))
+    chosen = np.unique(np.append(keep[::step], keep[-1]))
+    return {
+        "t": [float(v) for v in t[chosen]],
+        "p": [[float(v) for v in row] for row in positions[chosen]],
+    }
+
+
 def calibration_of(archive: Archive, meta: dict[str, Any]) -> AccelerometerCalibration | None:
     """The trial's accelerometer calibration (its calibration_id in the archive), if any."""
     calibration_id = meta.get("calibration_id")

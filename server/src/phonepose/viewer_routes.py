@@ -3,6 +3,8 @@
 - ``GET /api/report?q=&ids=&trackers=`` → the report (``report.build_report``) as JSON;
   ``/api/report.csv`` and ``/api/report.html`` the same report as a CSV file and an HTML page.
 - ``GET /api/pair/qr.svg?data=TEXT`` → a QR code of TEXT (the phone URL with ``?pair=``) as SVG.
+- ``GET /api/trials/{id}/truth`` → the true trajectory of a trial that has one, in its start
+  frame (as ``bench`` compares it with a run), for the trial page's compare views.
 """
 
 from __future__ import annotations
@@ -15,8 +17,14 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, Response
 
 from phonepose.archive import Archive, TrialNotFound
-from phonepose.report import ReportError, build_report, report_csv, report_html
-from phonepose.security import Access, AccessDependency
+from phonepose.report import (
+    ReportError,
+    build_report,
+    report_csv,
+    report_html,
+    truth_trajectory,
+)
+from phonepose.security import Access, AccessDependency, require_access
 
 
 def require_everything(access: AccessDependency) -> None:
@@ -116,3 +124,20 @@ def pair_qr(data: Annotated[str, Query(min_length=1, max_length=MAX_QR_TEXT)]) -
     return Response(
         out.getvalue(), media_type="image/svg+xml", headers={"Cache-Control": "max-age=3600"}
     )
+
+
+MAX_TRUTH_POINTS = 5000  # points of a true trajectory sent to a page (evenly thinned)
+
+
+@router.get("/api/trials/{trial_id}/truth", dependencies=[Depends(require_access)])
+def trial_truth(trial_id: str, request: Request) -> dict[str, Any]:
+    """A trial's true trajectory (an imported recording with truth columns) in the start frame
+    fixed by the truth's first pose: ``{"t": [s], "p": [[x, y, z] m]}``; 404 without one."""
+    try:
+        recording = _archive(request).recording(trial_id)
+    except TrialNotFound as error:
+        raise HTTPException(status_code=404, detail=str(error)) from None
+    found = truth_trajectory(recording, MAX_TRUTH_POINTS)
+    if found is None:
+        raise HTTPException(status_code=404, detail="this trial has no true trajectory")
+    return {"trial_id": trial_id, **found}

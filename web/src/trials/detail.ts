@@ -347,12 +347,13 @@ function svgElement(name: string, attributes: Record<string, string | number>): 
 }
 
 /** Overlaid paths in one view: axes (0, 1) = top (x, y), (0, 2) = side (x, z); equal scales. */
-function drawView(svg: SVGElement, runs: Run[], second: 1 | 2): void {
+function drawView(svg: SVGElement, runs: Run[], second: 1 | 2, truth: TruthPath | null): void {
   svg.replaceChildren();
   let low = [Infinity, Infinity];
   let high = [-Infinity, -Infinity];
-  for (const run of runs) {
-    for (const p of run.trajectory.p) {
+  const paths = [...runs.map((run) => run.trajectory.p), ...(truth === null ? [] : [truth.p])];
+  for (const path of paths) {
+    for (const p of path) {
       const u = p[0];
       const v = p[second];
       low = [Math.min(low[0] ?? 0, u), Math.min(low[1] ?? 0, v)];
@@ -385,12 +386,40 @@ function drawView(svg: SVGElement, runs: Run[], second: 1 | 2): void {
     label.textContent = run.tracker;
     svg.append(label);
   });
+  if (truth !== null) {
+    // On top: the paths that follow it closely would hide it.
+    const points = truth.p.map((p) => `${x(p[0]).toFixed(1)},${y(p[second]).toFixed(1)}`).join(" ");
+    const line = svgElement("polyline", { points, fill: "none", stroke: "#eceff1", "stroke-width": 1.5, "stroke-dasharray": "5 4" });
+    line.dataset["truth"] = "true";
+    const label = svgElement("text", { x: SVG_SIZE - 8, y: 16 + runs.length * 14, fill: "#eceff1", "font-size": 12, "text-anchor": "end" });
+    label.textContent = "truth (dashed)";
+    svg.append(line, label);
+  }
 }
 
-function compareTable(runs: Run[]): void {
+function truthRow(truth: TruthPath): HTMLTableRowElement {
+  const tr = document.createElement("tr");
+  tr.dataset["testid"] = "compare-truth";
+  const end = truth.p[truth.p.length - 1] ?? [0, 0, 0];
+  let travelled = 0;
+  for (let k = 1; k < truth.p.length; k += 1) {
+    const a = truth.p[k - 1] ?? end;
+    const b = truth.p[k] ?? end;
+    travelled += Math.hypot(b[0] - a[0], b[1] - a[1], b[2] - a[2]);
+  }
+  for (const text of ["truth", end.map((v) => v.toFixed(3)).join(", "), Math.hypot(...end).toFixed(3), travelled.toFixed(3), "", ""]) {
+    const td = document.createElement("td");
+    td.textContent = text;
+    tr.append(td);
+  }
+  return tr;
+}
+
+function compareTable(runs: Run[], truth: TruthPath | null): void {
   const tbody = element<HTMLTableElement>("compare-table").tBodies[0];
   if (tbody === undefined) return;
   tbody.replaceChildren(
+    ...(truth === null ? [] : [truthRow(truth)]),
     ...runs.map((run, index) => {
       const f = run.figures;
       const tr = document.createElement("tr");
@@ -419,6 +448,27 @@ element<HTMLButtonElement>("compare-button").addEventListener("click", () => {
   void compare();
 });
 
+interface TruthPath {
+  t: number[];
+  p: [number, number, number][];
+}
+
+let truthCache: TruthPath | null | undefined;
+
+/** The true trajectory in the start frame, for trials that have one (imports with truth). */
+async function truthPath(): Promise<TruthPath | null> {
+  if (truthCache !== undefined) return truthCache;
+  truthCache = null;
+  if (meta?.truth?.kind === "trajectory" || meta?.has_truth === true) {
+    try {
+      truthCache = await getJson<TruthPath>(trialUrl(trialId, "/truth"));
+    } catch (error) {
+      showError(errorBox, error);
+    }
+  }
+  return truthCache;
+}
+
 async function compare(): Promise<void> {
   const chosen = [...document.querySelectorAll<HTMLInputElement>("[data-testid=compare-trackers] input:checked")].map(
     (box) => box.value,
@@ -437,9 +487,10 @@ async function compare(): Promise<void> {
     status.textContent = "";
     showError(errorBox, error);
   }
-  drawView(element<SVGElement>("compare-top"), runs, 1);
-  drawView(element<SVGElement>("compare-side"), runs, 2);
-  compareTable(runs);
+  const truth = await truthPath();
+  drawView(element<SVGElement>("compare-top"), runs, 1, truth);
+  drawView(element<SVGElement>("compare-side"), runs, 2, truth);
+  compareTable(runs, truth);
 }
 
 // ---------------------------------------------------------------------------- start
