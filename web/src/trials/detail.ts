@@ -367,9 +367,13 @@ function drawView(svg: SVGElement, runs: Run[], second: 1 | 2, truth: TruthPath 
   const x = (u: number): number => SVG_SIZE / 2 + (u - (centre[0] ?? 0)) * scale;
   const y = (v: number): number => SVG_SIZE / 2 - (v - (centre[1] ?? 0)) * scale;
   // A 10 cm scale bar and the origin.
-  const bar = 0.1 * scale;
+  // A scale bar of 1, 2 or 5 × 10ⁿ m, 40–100 px long.
+  const target = 60 / scale; // m in about 60 px
+  const power = 10 ** Math.floor(Math.log10(target));
+  const metres = [1, 2, 5, 10].map((k) => k * power).find((m) => m * scale >= 40) ?? power;
+  const bar = metres * scale;
   const barLabel = svgElement("text", { x: SVG_MARGIN + bar + 4, y: SVG_SIZE - 6, fill: "#90a4ae", "font-size": 11 });
-  barLabel.textContent = "10 cm";
+  barLabel.textContent = metres < 1 ? `${Math.round(metres * 100)} cm` : `${metres} m`;
   svg.append(
     svgElement("line", { x1: SVG_MARGIN, y1: SVG_SIZE - 10, x2: SVG_MARGIN + bar, y2: SVG_SIZE - 10, stroke: "#90a4ae" }),
     barLabel,
