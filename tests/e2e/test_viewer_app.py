@@ -27,6 +27,7 @@ from phonepose.core import simulate as sim
 
 from .conftest import VIEWPORT
 from .support import (
+    GRAVITY,
     ConsoleErrors,
     MotionState,
     Server,
@@ -72,6 +73,25 @@ def turning(t: float) -> MotionState:
         angle = TURN_RATE * (t - FLAT_S)
         return MotionState(orientation=axis_angle(Z_AXIS, angle), gyroscope=(0.0, 0.0, TURN_RATE))
     return MotionState(orientation=TURNED)
+
+
+MOVE_ACCELERATION = 1.5  # m/s², along the device's x axis, then as much back
+MOVE_S = 1.2  # s: half speeding up, half slowing down (about 0.5 m)
+REST_AFTER_MOVE_S = 2.5  # s, still: long enough for the rest that ends the move
+CORRECTION_TIMEOUT = 10.0  # s
+
+
+def moving(t: float) -> MotionState:
+    """Turned (as `turning` ends), a push along device x and back, then still."""
+    if t < MOVE_S / 2:
+        a = MOVE_ACCELERATION
+    elif t < MOVE_S:
+        a = -MOVE_ACCELERATION
+    else:
+        a = 0.0
+    return MotionState(
+        orientation=TURNED, accelerometer=(a, 0.0, GRAVITY), linear_acceleration=(a, 0.0, 0.0)
+    )
 
 
 def state(page: Page) -> dict[str, Any]:
@@ -224,6 +244,12 @@ def test_live_viewer_renders_turns_the_model_and_shows_every_phone(
         swatches.nth(k).evaluate("e => getComputedStyle(e).backgroundColor") for k in range(2)
     }
     assert len(colours) == 2, colours
+    # A move, then a rest: the tracker corrects the move and the viewer splices it in.
+    play(sensors, moving, MOVE_S + REST_AFTER_MOVE_S)
+    wait_for(lambda: state(viewer)["corrections"] >= 1, CORRECTION_TIMEOUT, "a correction")
+    moved = state(viewer)
+    assert moved["pathLength"] > 0.05 and moved["restMarkers"] >= 2
+    save_screenshot(viewer, "viewer-app-moved.png")
     # The read-only handle refuses writes.
     viewer.evaluate("() => { try { window.__phonepose.pathLength = -1 } catch {} }")
     assert state(viewer)["pathLength"] >= 0.0
