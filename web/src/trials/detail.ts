@@ -265,6 +265,7 @@ element<HTMLButtonElement>("run-button").addEventListener("click", () => {
 });
 
 let lastNow = Number.NaN;
+let cursorTime = Number.NaN; // s, where the plots' cursor was put last
 const focus = new ThreeVector3();
 
 function frame(now: number): void {
@@ -291,6 +292,10 @@ function frame(now: number): void {
     focus.copy(root.position);
   }
   body.updatePath(current === null ? null : track);
+  if (replayTime !== cursorTime && rawSamples !== null) {
+    cursorTime = replayTime;
+    plots.cursorAt(t0 + replayTime - (rawSamples[0]?.t ?? t0)); // the plots' x: s from the first sample
+  }
   view.render(pose === null ? null : focus);
   framesRendered += 1;
 }

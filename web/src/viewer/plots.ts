@@ -71,7 +71,7 @@ export class TimePlots {
           { stroke: "#90a4ae", grid: { stroke: "#263238" }, size: 50 },
         ],
         legend: { show: true, live: false },
-        cursor: { show: true, drag: { x: false, y: false } },
+        cursor: { show: true, y: false, drag: { x: false, y: false } },
       };
       const empty: uPlot.AlignedData = [[], ...group.columns.map(() => [])];
       this.charts.push({ group, chart: new uPlot(options, empty, box), points: 0 });
@@ -86,6 +86,15 @@ export class TimePlots {
       const data = [x, ...entry.group.columns.map((column) => columns[column] ?? [])] as unknown as uPlot.AlignedData;
       entry.chart.setData(data);
       entry.points = x.length;
+    }
+  }
+
+  /** Put every chart's cursor (the vertical line) at x, in the x axis's units. */
+  cursorAt(x: number): void {
+    for (const entry of this.charts) {
+      if (entry.points === 0) continue;
+      const left = entry.chart.valToPos(x, "x");
+      if (Number.isFinite(left)) entry.chart.setCursor({ left, top: PLOT_HEIGHT / 2 }, false);
     }
   }
 
