@@ -180,11 +180,13 @@ function frame(now: number): void {
       body = view.addPhone(paletteColour(live.colour));
       bodies.set(phoneId, body);
     }
+    // A phone the server no longer lists for this viewer (gone, or no longer paired): hidden.
+    const listed = store.phones.length === 0 || store.phones.some((phone) => phone.phone_id === phoneId);
     const t = live.clock.advance(now / 1000);
-    const pose = live.interpolator.at(t);
+    const pose = listed ? live.interpolator.at(t) : null;
     body.visible = pose !== null;
     if (pose !== null) body.setPose(pose.q, pose.p);
-    body.updatePath(live.track);
+    body.updatePath(listed ? live.track : null);
     if (phoneId === store.selected && pose !== null) {
       chosen = body;
       displayTime = t;
