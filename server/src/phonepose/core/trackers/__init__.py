@@ -58,8 +58,8 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
     ),
     "xio": (
         "x-io Gait-Tracking style: Fusion AHRS, smoothed |linear acceleration| under a hand-sized "
-        "threshold (0.2 m/s², x-io's foot uses 3) for stationary, linear velocity de-drift "
-        "between stationary periods",
+        "threshold (0.3 m/s², x-io's foot uses 3) held 0.5 s for stationary, linear velocity "
+        "de-drift between stationary periods",
         _strapdown(
             "xio",
             version="2",

@@ -65,7 +65,8 @@ class StrapdownSettings:
     minimum_move: float = 0.5  # s; a shorter stir between two rests moves nothing
     two_sided_attitude: bool = True  # re-integrate each move's attitude from both rests
     # x-io's detector: moving while |f_world − g z|, smoothed, > threshold, widened by a margin.
-    # x-io's foot threshold is 3 m/s²; a hand's moves reach a few tenths of m/s².
+    # x-io's foot threshold is 3 m/s²; a hand's moves reach a few tenths of m/s² (0.2 broke a
+    # rest after a move into pieces; tuned on seeds 0–29).
     xio_threshold: float = 0.3  # m/s²
     xio_margin: float = 0.2  # s
     xio_smoothing: float = 0.1  # s, trailing moving average (a tremor cycle)
