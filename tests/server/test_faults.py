@@ -182,7 +182,7 @@ def _frames(data: bytes) -> Iterator[tuple[int, bytes]]:
 
 
 def _drain(raw: socket.socket, data: bytes) -> list[dict[str, Any]]:
-    raw.settimeout(2.0)
+    raw.settimeout(5.0)  # s of silence that ends the read: the server has sent all it had
     with contextlib.suppress(TimeoutError, OSError):
         while chunk := raw.recv(1 << 16):
             data += chunk

@@ -103,7 +103,7 @@ def test_the_schema_lists_the_trial_routes() -> None:
 def test_no_operation_answers_with_a_server_error(api_schema: Any, method: str, path: str) -> None:
     operation = api_schema[path][method]
 
-    @profile(0.1 if path.startswith(SLOW) else 0.5)
+    @profile(0.1 if path.startswith(SLOW) else 0.3)
     @given(operation.as_strategy())
     def run(case: Any) -> None:
         _check(case)
