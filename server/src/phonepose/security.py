@@ -89,7 +89,8 @@ STATIC_HEADERS: tuple[tuple[bytes, bytes], ...] = (
         b"accelerometer=(self), gyroscope=(self), magnetometer=(self), camera=(), "
         b"microphone=(), geolocation=(), payment=(), usb=()",
     ),
-    (b"cross-origin-opener-policy", b"same-origin"),
+    # No Cross-Origin-Opener-Policy: the pages open no other windows, and on the plain-HTTP LAN
+    # address (an untrustworthy origin) Chromium logs it as an error on every page load.
 )
 
 
