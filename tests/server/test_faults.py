@@ -18,6 +18,7 @@ from typing import Any
 import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Origin
 
 from phonepose import loadbench
 from phonepose.loadbench import LOOPBACK, ServerProcess
@@ -212,3 +213,23 @@ def test_a_stalled_viewer_slows_neither_the_phone_nor_the_archive(server: Server
     assert poses, "the stalled viewer got nothing at all"
     assert poses[-1]["seq"] == batches - 1
     assert len(poses) < batches, "the viewer never stalled: no pose was dropped"
+
+
+def test_the_real_server_limits_message_size_and_checks_origins(server: Server) -> None:
+    phone = server.ws("/ws/phone")
+    phone.send("x" * (2 * 1024 * 1024))  # over max_message_bytes (1 MiB): uvicorn's ws_max_size
+    with pytest.raises(ConnectionClosed) as closed:
+        phone.recv(timeout=WAIT_S)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
+    url = server.url.replace("http://", "ws://") + "/ws/viewer"
+    evil = Origin("https://evil.example")
+    with (
+        connect(url, proxy=None, origin=evil, close_timeout=2) as foreign,
+        pytest.raises(ConnectionClosed) as refused,
+    ):
+        foreign.recv(timeout=WAIT_S)
+    assert refused.value.rcvd is not None and refused.value.rcvd.code == 4003
+    # ... and a phone from the server's own page still works.
+    own = server.ws("/ws/phone")
+    own.send(json.dumps({"type": "ping", "id": 3}))
+    assert _receive(own, "pong")["id"] == 3
