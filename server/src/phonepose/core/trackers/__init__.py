@@ -44,7 +44,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
         "velocity; velocity random walk), with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
-            "eskf", version="eskf-1", orientation="vqf", correction="error_state", rest=HAND_RESTS
+            "eskf", version="eskf-2", orientation="vqf", correction="error_state", rest=HAND_RESTS
         ),
     ),
     "smoother": (

@@ -56,6 +56,7 @@ class StrapdownSettings:
     boundary_smoothing: float = 0.2  # s, centred moving average
     boundary_threshold: float = 0.1  # m/s², |smoothed acceleration − the rest's mean|
     boundary_search: float = 1.0  # s, how far into a rest its boundary may move
+    boundary_onset: float = 2.0  # –, the rest after a move is moved only from this × threshold
     vqf: OrientationSettings = field(default_factory=OrientationSettings)
     offset_window: float = 1.0  # s of a rest's end used for the next move's offset
     edge_margin: float = 0.15  # s trimmed from each end of a rest (the hand leaving/arriving)
@@ -188,6 +189,10 @@ class StrapdownTracker(Tracker):
         self._velocity = np.zeros((0, 3))
         self._flags = np.zeros(0, dtype=bool)  # rest flags of every sample so far
         self._accepted: list[int] = []  # start indices of the rests confirmed so far
+        # Accepted rest start → the sample where the solved move before it really ended (a
+        # refined boundary, error-state smoother only), and the last solve's refinement.
+        self._begin: dict[int, int] = {}
+        self._refined_start: int | None = None
 
     @property
     def orientation_source(self) -> str:
@@ -421,6 +426,8 @@ class StrapdownTracker(Tracker):
                 last_start, last = candidate[0], candidate
                 continue
             segments.append(self._solve(self._trim(*last), self._trim(*candidate), last_start))
+            if self._refined_start is not None:
+                self._begin[candidate[0]] = self._refined_start
             corrections.append(self._correction_from(last_start))
             self._accepted.append(candidate[0])
             last_start, last = candidate[0], candidate
@@ -536,6 +543,9 @@ class StrapdownTracker(Tracker):
         d = self._smoothed_deviation(next_start, cut, slice(cut, until))
         inside = np.flatnonzero(d <= s.boundary_threshold)
         start = next_start + int(inside[0]) if inside.size else cut - 1
+        # A hand's sway strays near the threshold; a move still ending strays well beyond it.
+        if d[0] <= s.boundary_onset * s.boundary_threshold:
+            start = next_start
         return stop, start
 
     def _solve_error_state(
@@ -545,11 +555,17 @@ class StrapdownTracker(Tracker):
         s = self.settings
         rest_start, rest_stop = last
         next_start, next_stop = rest
+        trimmed_start = next_start
         rest_stop, next_start = self._refine(rest_start, rest_stop, next_start, next_stop)
-        base = self._position[hold_from].copy()
-        self._hold(hold_from, rest_stop, base)
+        # Only a rest that began later than found holds from its refined start.
+        self._refined_start = next_start if next_start != trimmed_start else None
+        begin = self._begin.get(hold_from, hold_from)
+        rest_stop = max(rest_stop, begin + 1)
+        base = self._position[begin].copy()
+        self._hold(begin, rest_stop, base)
         since = self._t[rest_stop - 1] - s.start_window
-        a = max(rest_start, int(np.searchsorted(self._t, since, side="left")))
+        a = max(rest_start, begin, int(np.searchsorted(self._t, since, side="left")))
+        a = min(a, rest_stop - 1)
         until = self._t[next_start] + s.end_window
         e = max(next_start + 1, min(next_stop, int(np.searchsorted(self._t, until, side="left"))))
         # The gyro bias: the mean rate over both rests (hand sway averages out with time).
@@ -558,7 +574,7 @@ class StrapdownTracker(Tracker):
         )
         bias = at_rest.mean(axis=0)
         span = slice(a, e)
-        held = self._orientation_final[hold_from]
+        held = self._orientation_final[begin]
         start_orientation = level(held, self._calibrated[a:rest_stop].mean(axis=0))
         settings = replace(s.smoother, rounding_step=self._rounding_step(span))
         move = smooth_move(
@@ -571,7 +587,7 @@ class StrapdownTracker(Tracker):
             settings,
         )
         first = rest_stop - 1
-        self._orientation_final[hold_from:a] = start_orientation
+        self._orientation_final[begin:a] = start_orientation
         self._orientation_final[a : next_start + 1] = move.orientation[: next_start - a + 1]
         self._orientation_final[next_start:] = move.orientation[next_start - a]
         local = slice(first - a, next_start - a + 1)
@@ -601,17 +617,19 @@ class StrapdownTracker(Tracker):
             self._velocity[:] = velocity
             return 0
         hold_from = self._accepted[-1]
+        begin = self._begin.get(hold_from, hold_from)  # where the solved move really ended
         by_start = dict(self._candidates())
         start, stop = self._trim(hold_from, by_start.get(hold_from, hold_from + 1))
-        base = self._position[hold_from].copy()
-        held = self._orientation_final[hold_from].copy()
+        base = self._position[begin].copy()
+        held = self._orientation_final[begin].copy()
         if by_start.get(hold_from, 0) == n:
-            self._hold(hold_from, n, base)
-            self._orientation_final[hold_from:n] = held
+            self._hold(begin, n, base)
+            self._orientation_final[begin:n] = held
             return hold_from
-        self._hold(hold_from, stop, base)
+        stop = max(stop, begin + 1)
+        self._hold(begin, stop, base)
         first = stop - 1
-        self._orientation_final[hold_from:stop] = held
+        self._orientation_final[begin:stop] = held
         # After the rest, the running filter's orientation, turned to continue from the held one.
         turn = quat.multiply(held, quat.conjugate(self._orientation_world[first]))
         self._orientation_final[stop:n] = quat.multiply(turn, self._orientation_world[stop:n])
