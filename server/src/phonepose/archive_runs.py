@@ -31,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from phonepose.archive import Archive, ArchiveError, CalibrationNotFound, json_safe
+from phonepose.archive import Archive, ArchiveError, CalibrationNotFound
+from phonepose.archive_index import json_safe
 from phonepose.bench import per_axis_percent_error, truth_in_start_frame
 from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration
