@@ -74,8 +74,17 @@ def test_trial_data_needs_the_key_or_a_pairing(client: TestClient) -> None:
     assert client.get(f"/api/trials/{mine}/trial.csv?token={token}").status_code == 200
     assert client.get(f"/api/trials/{other}/trial.csv?token={token}").status_code == 403
     assert client.delete(f"/api/trials/{other}?token={token}").status_code == 403
-    phones = client.get(f"/api/phones?token={token}").json()["phones"]
-    assert [p["phone_id"] for p in phones] == ["paired-phone"]
+    with (
+        client.websocket_connect("/ws/phone") as paired_phone,
+        client.websocket_connect("/ws/phone") as other_phone,
+    ):
+        for ws, device in ((paired_phone, "paired-phone"), (other_phone, "other-phone")):
+            ws.send_json({"type": "hello", "protocol": 1, "device_id": device})
+            _until(ws, "welcome")
+        phones = client.get(f"/api/phones?token={token}").json()["phones"]
+        assert [p["phone_id"] for p in phones] == ["paired-phone"]
+        every = client.get(f"/api/phones?key={KEY}").json()["phones"]
+        assert sorted(p["phone_id"] for p in every) == ["other-phone", "paired-phone"]
     assert client.get(f"/api/report?token={token}").status_code == 403
     csv = client.get(f"/api/trials/{mine}/trial.csv?key={KEY}").content
     assert client.post(f"/api/trials/import?token={token}", content=csv).status_code == 403

@@ -11,6 +11,7 @@ acknowledged batch exactly as sent, and replay the trial.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import json
 import os
@@ -20,13 +21,15 @@ import subprocess
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Coroutine, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
+
+T = TypeVar("T")
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 PHONEPOSE = REPOSITORY / ".venv" / "bin" / "phonepose"
@@ -37,6 +40,13 @@ ACKS_BEFORE_KILL = 12  # batches each phone has had acknowledged when the server
 BATCH = 6  # samples per batch (60 Hz, 0.1 s)
 PACE = 0.04  # s between a phone's batches (under the server's message-rate limit)
 GRAVITY = 9.80665
+
+
+def _run(coroutine: Coroutine[Any, Any, T]) -> T:
+    """asyncio.run on a thread of its own: the browser tests' Playwright keeps an event loop
+    running on this one for the whole session."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, coroutine).result()
 
 
 def _free_port() -> int:
@@ -210,7 +220,7 @@ async def _receive(ws: Any, kind: str) -> dict[str, Any]:
 
 def test_kill_9_mid_trial_loses_no_acknowledged_sample(tmp_path: Path) -> None:
     with _server(tmp_path, "first.log") as (process, url):
-        records = asyncio.run(_stream_and_kill(url, process))
+        records = _run(_stream_and_kill(url, process))
         assert process.returncode == -signal.SIGKILL
     for record in records:
         assert record.trial_id is not None and record.errors == [], record.errors
@@ -243,7 +253,7 @@ def test_kill_9_mid_trial_loses_no_acknowledged_sample(tmp_path: Path) -> None:
         print(
             f"kill -9: {acked_samples} acknowledged, {stored_samples} stored, {sent_samples} sent"
         )
-        resumed = asyncio.run(_resume(url, records[0], stored_batches=first_stored))
+        resumed = _run(_resume(url, records[0], stored_batches=first_stored))
         assert resumed["status"] == "complete"
         assert resumed["samples"] == BATCH * (first_stored + 1)
         run = _request(f"{url}/api/trials/{records[0].trial_id}/runs?tracker=seed", "POST")

@@ -489,3 +489,17 @@ def test_trial_resumes_after_a_server_restart(tmp_path: Path) -> None:
     expected = replay(recording, trackers.default_name())
     assert result["distance_m"] == pytest.approx(expected.summary()["path_length_m"], abs=1e-3)
     assert len(result["measurements"]) == len(expected.segments)
+
+
+def test_a_phone_without_a_trial_leaves_the_list_when_it_disconnects(client: TestClient) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "passing-by"})
+        _receive_until(phone, "welcome")
+        assert [p["phone_id"] for p in client.get("/api/phones").json()["phones"]] == ["passing-by"]
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "recording-one")
+    listed = client.get("/api/phones").json()["phones"]
+    # Gone without a trial: forgotten. Gone mid-trial: kept, so it can resume.
+    assert [(p["phone_id"], p["trial_id"], p["connected"]) for p in listed] == [
+        ("recording-one", trial_id, False)
+    ]

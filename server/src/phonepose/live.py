@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import enum
 import functools
+import json
 import logging
 import secrets
 import time
@@ -185,7 +186,6 @@ class Phone:
     trial: Trial | None = None
     sample_times: deque[float] = field(default_factory=lambda: deque(maxlen=1000))
     disconnected_at: float | None = None  # time.monotonic() of the last disconnect
-    announced_ms: float = 0.0  # server clock of the last phones message about this phone
 
     @property
     def rate_hz(self) -> float:
@@ -217,6 +217,7 @@ class Viewer:
         self.sees_all = sees_all
         self.watching: set[str] = set()  # empty: every phone it may see
         self._poses: dict[str, dict[str, Any]] = {}
+        self._texts: dict[str, str] = {}  # the encoded pose, while it is the one waiting
         self._events: deque[dict[str, Any]] = deque()
         self._phones: dict[str, Any] | None = None
         self._wake = asyncio.Event()
@@ -231,9 +232,11 @@ class Viewer:
         self._phones = message
         self._wake.set()
 
-    def post_pose(self, message: dict[str, Any]) -> None:
+    def post_pose(self, message: dict[str, Any], text: str | None = None) -> None:
+        """The newest pose of a phone; ``text`` is its JSON when already encoded."""
         phone_id = message["phone_id"]
         waiting = self._poses.get(phone_id)
+        self._texts.pop(phone_id, None)
         if waiting is not None and waiting["trial_id"] == message["trial_id"]:
             # Not yet sent: replace the pose, keep the path and series so nothing has a gap.
             path = waiting["path"] + message["path"]
@@ -242,6 +245,8 @@ class Viewer:
                 for key, values in message["series"].items()
             }
             message = {**message, "path": path[-PATH_POINTS_LIMIT:], "series": series}
+        elif text is not None:
+            self._texts[phone_id] = text
         self._poses[phone_id] = message
         self._wake.set()
 
@@ -254,6 +259,7 @@ class Viewer:
         phone_ids = [message["phone_id"]] if "phone_id" in message else list(self._poses)
         for phone_id in phone_ids:
             waiting = self._poses.pop(phone_id, None)
+            self._texts.pop(phone_id, None)
             if waiting is not None:
                 self._events.append(waiting)
         self._events.append(message)
@@ -273,7 +279,9 @@ class Viewer:
                 await self.socket.send_json(self._events.popleft())
             while self._poses:
                 phone_id = next(iter(self._poses))
-                await self.socket.send_json(self._poses.pop(phone_id))
+                pose = self._poses.pop(phone_id)
+                text = self._texts.pop(phone_id, None)
+                await self.socket.send_text(text if text is not None else _encode(pose))
 
 
 def calibration_summary(
@@ -340,6 +348,7 @@ class Hub:
         self.phones: dict[str, Phone] = {}
         self.viewers: set[Viewer] = set()
         self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
+        self.announced_ms = 0.0  # server clock of the last phones message
 
     # -- access ----------------------------------------------------------------------------
 
@@ -371,8 +380,18 @@ class Hub:
         return {"type": "phones", "phones": phones}
 
     def _announce(self) -> None:
+        """Every viewer's phone list, from one summary per phone (a viewer filters by set)."""
+        self.announced_ms = _now_ms()
+        summaries = [p.summary() for p in self.phones.values()]
+        everything = {"type": "phones", "phones": summaries}
         for viewer in self.viewers:
-            viewer.post_phones(self.phones_message(viewer))
+            if viewer.sees_all:
+                viewer.post_phones(everything)
+            else:
+                mine = viewer.session.phones
+                viewer.post_phones(
+                    {"type": "phones", "phones": [p for p in summaries if p["phone_id"] in mine]}
+                )
 
     def _viewer_welcome(self, viewer: Viewer) -> dict[str, Any]:
         code = viewer.session.code
@@ -464,7 +483,7 @@ class Hub:
                             f"more than {self.limits.max_messages_per_s:g} messages a second; "
                             "batch samples together",
                         )
-                    message = protocol.parse_phone_message(text)
+                    message, data = protocol.parse_phone_message_and_data(text)
                     if isinstance(message, Hello):
                         phone = self._hello(message, socket, phone)
                         stage = Stage.READY
@@ -486,7 +505,7 @@ class Hub:
                         await socket.send_json(self._start_trial(phone, message))
                         self._announce()
                     elif isinstance(message, Batch):
-                        await self._batch(phone, message)
+                        await self._batch(phone, message, data["samples"])
                     elif isinstance(message, TrialStop):
                         await self._stop_trial(phone)
                         self._announce()
@@ -514,6 +533,8 @@ class Hub:
             if phone is not None and phone.socket is socket:
                 phone.socket = None
                 phone.disconnected_at = time.monotonic()
+                if phone.trial is None and self.phones.get(phone.phone_id) is phone:
+                    del self.phones[phone.phone_id]  # nothing to resume: off the viewers' lists
                 self._announce()
             if socket.application_state is not WebSocketState.DISCONNECTED:
                 with contextlib.suppress(Exception):
@@ -831,7 +852,11 @@ class Hub:
             with contextlib.suppress(Exception):
                 await phone.socket.send_json(message)
 
-    async def _batch(self, phone: Phone, batch: Batch) -> None:
+    async def _batch(
+        self, phone: Phone, batch: Batch, raw: list[dict[str, Any]] | None = None
+    ) -> None:
+        """Store, acknowledge, track and broadcast one batch; ``raw`` is its samples as the
+        phone sent them (validated), stored as they are."""
         trial = phone.trial
         if trial is None:
             raise ProtocolError("not_ready", "start a trial before sending batches", seq=batch.seq)
@@ -856,7 +881,8 @@ class Hub:
                 seq=batch.seq,
             )
         received = _now_ms()
-        raw = [sample.model_dump(exclude_none=True) for sample in batch.samples]
+        if raw is None:
+            raw = [sample.model_dump(exclude_none=True) for sample in batch.samples]
         store = functools.partial(trial.writer.append, batch.seq, raw, received_ms=int(received))
         try:
             # One connection's messages are handled in order, so its trial's appends never
@@ -871,9 +897,9 @@ class Hub:
         while phone.sample_times and phone.sample_times[0] < trial.last_t - RATE_WINDOW:
             phone.sample_times.popleft()
         await socket.send_json({"type": "ack", "seq": batch.seq, "samples": trial.samples})
-        if received - phone.announced_ms >= ANNOUNCE_INTERVAL_MS:
-            # Viewers' phone lists carry the sample count and rate: refresh them now and then.
-            phone.announced_ms = received
+        if received - self.announced_ms >= ANNOUNCE_INTERVAL_MS:
+            # Viewers' phone lists carry sample counts and rates: refresh them now and then
+            # (once a second for all phones, not once per phone).
             self._announce()
         samples = samples_from_batch(batch)
         try:
@@ -884,8 +910,11 @@ class Hub:
         trial.times.append(samples.t)
         pose = self._pose(phone, trial, batch.seq, samples, update.poses, received)
         if pose is not None:
-            await socket.send_json(pose)
-            self._to_viewers(phone, pose, event=False)
+            text = _encode(pose)  # once, for the phone and every viewer
+            await socket.send_text(text)
+            for viewer in self.viewers:
+                if viewer.wants(phone.phone_id):
+                    viewer.post_pose(pose, text)
         for message in self._forward_update(phone, trial, update, poses_done=True):
             await socket.send_json(message)
 
@@ -973,6 +1002,12 @@ class Hub:
         # Gravity-free acceleration in the start frame, for the plots (raw readings).
         force = quat.rotate(poses.orientation, samples.accelerometer[: len(poses)])
         force[:, 2] -= GRAVITY
+        n = len(poses)
+        gyroscope = np.round(samples.gyroscope[:n], 4).tolist()
+        if not np.all(np.isfinite(samples.gyroscope[:n])):
+            gyroscope = [[v if np.isfinite(v) else None for v in row] for row in gyroscope]
+        # Rounded with numpy and turned into lists at once: per value in Python it costs more
+        # than the tracker (a pose is encoded for the phone and for every viewer).
         pose = {
             "type": "pose",
             "phone_id": phone.phone_id,
@@ -980,24 +1015,18 @@ class Hub:
             "tracker": trial.tracker_name,
             "seq": seq,
             "t": float(poses.t[-1]),
-            "q": _round_list(poses.orientation[-1], 6),
-            "p": _round_list(poses.position[-1], 5),
-            "v": _round_list(poses.velocity[-1], 5),
+            "q": np.round(poses.orientation[-1], 6).tolist(),
+            "p": np.round(poses.position[-1], 5).tolist(),
+            "v": np.round(poses.velocity[-1], 5).tolist(),
             "rest": bool(poses.rest[-1]),
-            "path": [
-                [round(float(t), 4), *_round_list(p, 5)]
-                for t, p in zip(poses.t, poses.position, strict=True)
-            ],
+            "path": np.column_stack([np.round(poses.t, 4), np.round(poses.position, 5)]).tolist(),
             "series": {
-                "t": _round_list(poses.t, 4),
-                "a": [_round_list(a, 4) for a in samples.accelerometer[: len(poses)]],
-                "a_world": [_round_list(a, 4) for a in force],
-                "w": [
-                    [round(float(v), 4) if np.isfinite(v) else None for v in w]
-                    for w in samples.gyroscope[: len(poses)]
-                ],
-                "v": [_round_list(v, 5) for v in poses.velocity],
-                "rest": [bool(r) for r in poses.rest],
+                "t": np.round(poses.t, 4).tolist(),
+                "a": np.round(samples.accelerometer[:n], 4).tolist(),
+                "a_world": np.round(force, 4).tolist(),
+                "w": gyroscope,
+                "v": np.round(poses.velocity, 5).tolist(),
+                "rest": poses.rest.astype(bool).tolist(),
             },
             "rate_hz": round(phone.rate_hz, 2),
             "server_ms": received,
@@ -1038,6 +1067,10 @@ class Hub:
             if phone.trial is not None:
                 self._close_trial(phone, status=status)
         self._storage.shutdown(wait=True)
+
+
+def _encode(message: dict[str, Any]) -> str:
+    return json.dumps(message, separators=(",", ":"))
 
 
 def _empty_series() -> dict[str, list[Any]]:

@@ -260,6 +260,12 @@ def _seq_of(data: dict[str, Any]) -> int | None:
 
 
 def parse_phone_message(text: str | bytes) -> PhoneMessageTypes:
+    return parse_phone_message_and_data(text)[0]
+
+
+def parse_phone_message_and_data(text: str | bytes) -> tuple[PhoneMessageTypes, dict[str, Any]]:
+    """The typed message, and the JSON object it was validated from (what the phone sent, so a
+    batch's samples can be stored exactly as received without encoding the model again)."""
     data = _decode(text, PHONE_TYPES)
     if data["type"] == "hello" and data.get("protocol") != PROTOCOL_VERSION:
         raise ProtocolError(
@@ -268,7 +274,7 @@ def parse_phone_message(text: str | bytes) -> PhoneMessageTypes:
             f"{data.get('protocol')!r}; reload the phone page",
         )
     try:
-        return _phone_adapter.validate_python(data)
+        return _phone_adapter.validate_python(data), data
     except ValidationError as error:
         raise ProtocolError("invalid", _describe(error), seq=_seq_of(data)) from None
 
