@@ -111,11 +111,6 @@ def test_no_operation_answers_with_a_server_error(api_schema: Any, method: str, 
     run()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="found by make fuzz: an offset beyond SQLite's 64-bit INTEGER reaches the index "
-    "query and raises OverflowError (500); the route's offset needs an upper bound",
-)
 def test_an_offset_beyond_any_integer_is_refused(app: FastAPI) -> None:
     client = TestClient(app, raise_server_exceptions=False)
     assert client.get("/api/trials", params={"offset": 2**63}).status_code == 422

@@ -503,3 +503,15 @@ def test_a_phone_without_a_trial_leaves_the_list_when_it_disconnects(client: Tes
     assert [(p["phone_id"], p["trial_id"], p["connected"]) for p in listed] == [
         ("recording-one", trial_id, False)
     ]
+
+
+def test_a_batch_over_the_servers_limit_is_refused_and_nothing_stored(tmp_path: Path) -> None:
+    client = _client(tmp_path, limits=LiveLimits(max_batch_samples=4))
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "big-batches")
+        phone.send_json(_batch(0, 0, count=5))
+        error = _receive_until(phone, "error")
+        assert error["code"] == "batch_too_large" and error["seq"] == 0
+        phone.send_json(_batch(0, 0, count=4))
+        assert _receive_until(phone, "ack")["samples"] == 4
+    assert len(Archive(tmp_path / "recordings").samples(trial_id)) == 4

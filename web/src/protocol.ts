@@ -304,6 +304,7 @@ export type ErrorCode =
   | "unknown_pair_code"
   | "rate_limited"
   | "server_full"
+  | "batch_too_large"
   | "bad_key"
   | "storage";
 

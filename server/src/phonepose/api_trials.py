@@ -37,6 +37,7 @@ from phonepose.security import Access, AccessDependency, access_granted, require
 
 MAX_IMPORT_BYTES = 64 * 1024 * 1024  # bytes, the largest CSV accepted for import
 PAGE_MAX = 500  # trials per page at most
+OFFSET_MAX = 1_000_000_000  # trials skipped at most (SQLite's integers end at 2**63)
 PAGE_ALL = 1_000_000  # "every trial", for a paired viewer's listing filtered afterwards
 DEVICE_HEADER = "X-Phonepose-Device"  # a phone's device token (from welcome), for its calibrations
 TEXT_MAX = 200  # characters of a name or search text
@@ -280,7 +281,7 @@ def list_trials(
         str | None, Query(max_length=64, description="trials that used this calibration_id")
     ] = None,
     limit: Annotated[int, Query(ge=1, le=PAGE_MAX)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=OFFSET_MAX)] = 0,
 ) -> dict[str, Any]:
     """One page of the trials matching every filter given, and the total that match."""
     query = TrialQuery(

@@ -54,12 +54,12 @@ def phone_url(settings: Settings) -> str:
 
 
 def _limits(settings: Settings) -> LiveLimits:
-    defaults = LiveLimits()
     return LiveLimits(
-        max_messages_per_s=getattr(settings, "max_messages_per_s", defaults.max_messages_per_s),
-        max_phones=getattr(settings, "max_phones", defaults.max_phones),
-        phone_timeout_s=getattr(settings, "phone_timeout_s", defaults.phone_timeout_s),
-        resume_window_s=getattr(settings, "resume_window_s", defaults.resume_window_s),
+        max_messages_per_s=settings.max_messages_per_s,
+        max_phones=settings.max_phones,
+        phone_timeout_s=settings.phone_timeout_s,
+        resume_window_s=settings.resume_window_s,
+        max_batch_samples=settings.max_batch_samples,
     )
 
 
@@ -70,7 +70,7 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
         archive,
         default_tracker=settings.tracker,
         pairings=Pairings(settings.state_dir / "pairings.json"),
-        access_key=getattr(settings, "access_key", None),
+        access_key=settings.access_key,
         phone_url=phone_url(settings),
         limits=_limits(settings),
     )

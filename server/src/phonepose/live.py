@@ -98,6 +98,7 @@ class LiveLimits:
     max_phones: int = 250  # phones connected or holding an open trial
     phone_timeout_s: float = 20.0  # s without any message before a phone's socket is closed
     resume_window_s: float = 300.0  # s a disconnected phone's trial waits to be resumed
+    max_batch_samples: int = protocol.MAX_SAMPLES_PER_BATCH  # samples in one batch
 
 
 def _now_ms() -> float:
@@ -862,6 +863,13 @@ class Hub:
             raise ProtocolError("not_ready", "start a trial before sending batches", seq=batch.seq)
         socket = phone.socket
         assert socket is not None
+        if len(batch.samples) > self.limits.max_batch_samples:
+            raise ProtocolError(
+                "batch_too_large",
+                f"batch {batch.seq} has {len(batch.samples)} samples; this server takes at most "
+                f"{self.limits.max_batch_samples}: split it",
+                seq=batch.seq,
+            )
         if batch.seq < trial.next_seq:
             # Already stored (a resend after a lost ack): acknowledge again, store nothing.
             await socket.send_json({"type": "ack", "seq": batch.seq, "samples": trial.samples})
