@@ -59,10 +59,16 @@ class FusedOrientation:
     def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> OrientationBlock:
         t = np.asarray(t, dtype=np.float64)
         previous = t[0] if self._last_t is None else self._last_t
-        dt = np.diff(t, prepend=previous)
-        dt = np.clip(dt, 0.0, MAX_STEP)
+        # np.diff(t, prepend=previous) clipped to [0, MAX_STEP], in fewer array operations
+        # (a live batch is a few samples, where each operation's fixed cost dominates).
+        dt = np.empty(t.shape[0])
+        dt[0] = t[0] - previous
+        np.subtract(t[1:], t[:-1], out=dt[1:])
+        dt = np.minimum(np.maximum(dt, 0.0), MAX_STEP)
         self._last_t = float(t[-1])
-        gyro = np.nan_to_num(np.asarray(gyroscope, dtype=np.float64))
+        gyro = np.asarray(gyroscope, dtype=np.float64)
+        if not np.isfinite(gyro).all():
+            gyro = np.nan_to_num(gyro)
         scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
         out = self._filter.updateBatch(scaled, np.ascontiguousarray(accelerometer, np.float64))
         # The bias VQF estimates is of the scaled rate; at a steady rate that is the true one.

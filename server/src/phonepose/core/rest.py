@@ -81,82 +81,185 @@ def _rolling_max(values: Array, starts: Index) -> Array:
 
 class RestDetector:
     """Streaming: feed blocks in order; :meth:`update` returns the flags of every sample so far
-    (earlier flags may turn to rest when a later window covers them, never the other way)."""
+    (earlier flags may turn to rest when a later window covers them, never the other way).
+
+    Each block computes the still test of its own samples only, from the samples their windows
+    reach back to (one window and one smoothing span), so a live batch of a few samples costs
+    a few dozen small array operations whatever the length of the trial.
+    """
 
     def __init__(self, settings: RestSettings | None = None) -> None:
         self.settings = settings or RestSettings()
         s = self.settings
         self._history = 2.0 * (s.window + s.smoothing)  # s of samples kept between blocks
         self._t = np.zeros(0)
-        self._accelerometer = np.zeros((0, 3))
-        self._gyroscope = np.zeros((0, 3))
-        self._force = np.zeros((0, 3))
+        # Per buffered sample: accelerometer, gyro (NaN → 0), world force, then the squares of
+        # the accelerometer and gyro (one array, so one cumulative sum serves every test).
+        self._x = np.zeros((0, 15))
         self._offset = 0  # index (since the first sample) of the first buffered sample
-        self._ready = 0  # buffer index from which still flags are still to be computed
-        self.rest = np.zeros(0, dtype=bool)
+        self._flags = np.zeros(0, dtype=bool)  # capacity grows by doubling
+        self._n = 0  # samples so far
+        self._std_limits = np.array([s.accelerometer_std] * 3 + [s.gyroscope_std] * 3)
+
+    @property
+    def rest(self) -> Array:
+        """The flags of every sample so far."""
+        return self._flags[: self._n]
+
+    @property
+    def final_before(self) -> int:
+        """Flags of samples before this index never change again."""
+        return self._offset
 
     def update(self, t: Array, accelerometer: Array, gyroscope: Array, force_world: Array) -> Array:
         s = self.settings
         n_new = t.shape[0]
+        if n_new == 0:
+            return self.rest
+        if not np.isfinite(gyroscope).all():
+            gyroscope = np.nan_to_num(gyroscope)
+        new = np.empty((n_new, 15))
+        new[:, 0:3] = accelerometer
+        new[:, 3:6] = gyroscope
+        new[:, 6:9] = force_world
+        np.multiply(new[:, 0:6], new[:, 0:6], out=new[:, 9:15])
         t_all = np.concatenate([self._t, t])
-        a_all = np.concatenate([self._accelerometer, accelerometer])
-        g_all = np.concatenate([self._gyroscope, np.nan_to_num(gyroscope)])
-        f_all = np.concatenate([self._force, force_world])
+        x = np.concatenate([self._x, new])
         n = t_all.shape[0]
         first_new = n - n_new
+        t_new = t_all[first_new:]
 
-        starts = np.searchsorted(t_all, t_all - s.window, side="right")
-        count = (np.arange(n) - starts + 1)[:, None]
+        # The windows (t_k − window, t_k] of the new samples k start at or after ``lo``; the
+        # smoothed force there reaches back one smoothing span further, to ``origin``. Rolling
+        # sums are differences of one cumulative sum from ``origin``.
+        starts = t_all.searchsorted(t_new - s.window, side="right")
+        lo = int(starts[0])
+        origin = int(t_all.searchsorted(t_all[lo] - s.smoothing, side="right"))
+        c = np.empty((n - origin + 1, 15))
+        c[0] = 0.0
+        np.cumsum(x[origin:], axis=0, out=c[1:])
+        ends = np.arange(first_new - origin + 1, n - origin + 1)  # k + 1, from origin
+        begins = starts - origin
+        count = (ends - begins)[:, None]
+        window = (c[ends] - c[begins]) / count
+        mean = window[:, 0:6]
+        std = np.sqrt(np.maximum(window[:, 9:15] - mean * mean, 0.0))
+        gyro_mean = mean[:, 3:6]
+        still = t_new - t_all[starts] >= 0.75 * s.window
+        still &= (std < self._std_limits).all(axis=1)
+        still &= np.sqrt(np.add.reduce(gyro_mean * gyro_mean, axis=1)) < s.rotation_rate
 
-        def std(x: Array) -> Array:
-            mean = _rolling_sum(x, starts) / count
-            return np.asarray(
-                np.sqrt(np.maximum(_rolling_sum(x * x, starts) / count - mean * mean, 0.0))
+        if still.any():
+            # The world specific force, smoothed, may not stray from its window mean: this
+            # catches the start and end of every move whatever the tilt offset left by the
+            # accelerometer's bias or the browser's rounding (a constant, which the mean
+            # absorbs). Smoothed for the samples j in [lo, n) the windows cover.
+            smooth_begins = t_all.searchsorted(t_all[lo:] - s.smoothing, side="right") - origin
+            smooth_ends = np.arange(lo - origin + 1, n - origin + 1)
+            smooth_count = (smooth_ends - smooth_begins)[:, None]
+            smoothed = (c[smooth_ends, 6:9] - c[smooth_begins, 6:9]) / smooth_count
+            cs = np.empty((n - lo + 1, 3))
+            cs[0] = 0.0
+            np.cumsum(smoothed, axis=0, out=cs[1:])
+            local_ends, local_begins = ends + (origin - lo), begins + (origin - lo)
+            window_mean = (cs[local_ends] - cs[local_begins]) / count
+            # Deviation of each smoothed sample j in window k from window k's mean: bounded by
+            # the window's max minus min, per axis.
+            high, low = _window_extrema(smoothed, local_begins, local_ends - 1)
+            spread = np.maximum(high - window_mean, window_mean - low)
+            horizontal = spread[:, :2]
+            still &= (
+                np.sqrt(np.add.reduce(horizontal * horizontal, axis=1)) < s.horizontal_acceleration
             )
+            still &= spread[:, 2] < s.vertical_acceleration
 
-        still = t_all - t_all[starts] >= 0.75 * s.window
-        still &= std(a_all).max(axis=1) < s.accelerometer_std
-        still &= std(g_all).max(axis=1) < s.gyroscope_std
-        still &= np.linalg.norm(_rolling_sum(g_all, starts) / count, axis=1) < s.rotation_rate
-        # The world specific force, smoothed, may not stray from its window mean: this catches
-        # the start and end of every move whatever the tilt offset left by the accelerometer's
-        # bias or the browser's rounding (a constant, which the mean absorbs).
-        smooth_starts = np.searchsorted(t_all, t_all - s.smoothing, side="right")
-        smooth_count = (np.arange(n) - smooth_starts + 1)[:, None]
-        smoothed = _rolling_sum(f_all, smooth_starts) / smooth_count
-        window_mean = _rolling_sum(smoothed, starts) / count
-        # Deviation of each smoothed sample j in window k from window k's mean: bounded by the
-        # window's max minus min, per axis, which rolling maxima give.
-        high = np.stack([_rolling_max(smoothed[:, axis], starts) for axis in range(3)], axis=1)
-        low = -np.stack([_rolling_max(-smoothed[:, axis], starts) for axis in range(3)], axis=1)
-        spread = np.maximum(high - window_mean, window_mean - low)
-        still &= np.linalg.norm(spread[:, :2], axis=1) < s.horizontal_acceleration
-        still &= spread[:, 2] < s.vertical_acceleration
+        # Flag the whole window of every still sample.
+        self._grow(self._n + n_new)
+        flags = self._flags
+        base = self._offset
+        for k in np.flatnonzero(still).tolist():
+            flags[base + int(starts[k]) : base + first_new + k + 1] = True
+        self._n += n_new
 
-        flags = np.concatenate([self.rest, np.zeros(n_new, dtype=bool)])
-        ks = np.flatnonzero(still[first_new:]) + first_new
-        marks = np.zeros(n + 1, dtype=np.int64)
-        np.add.at(marks, starts[ks], 1)
-        np.add.at(marks, ks + 1, -1)
-        flags[self._offset : self._offset + n] |= np.cumsum(marks[:n]) > 0
-        self.rest = flags
-
-        keep = int(np.searchsorted(t_all, t_all[-1] - self._history, side="left"))
-        self._t, self._accelerometer = t_all[keep:], a_all[keep:]
-        self._gyroscope, self._force = g_all[keep:], f_all[keep:]
+        keep = int(t_all.searchsorted(t_all[-1] - self._history, side="left"))
+        self._t, self._x = t_all[keep:], x[keep:]
         self._offset += keep
-        return flags
+        return self.rest
+
+    def _grow(self, size: int) -> None:
+        if size <= self._flags.shape[0]:
+            return
+        grown = np.zeros(max(size, 2 * self._flags.shape[0], 256), dtype=bool)
+        grown[: self._n] = self._flags[: self._n]
+        self._flags = grown
+
+
+# Above this many (window, sample) pairs the extrema come from a sparse table instead.
+_GATHER_LIMIT = 4096
+_STEPS = np.arange(_GATHER_LIMIT)
+
+
+def _window_extrema(values: Array, starts: Index, stops: Index) -> tuple[Array, Array]:
+    """Per-axis max and min of values[starts[i] .. stops[i]] (inclusive) for every i; the
+    windows move forward (starts and stops non-decreasing)."""
+    longest = int((stops - starts).max()) + 1
+    if stops.shape[0] * longest <= _GATHER_LIMIT:
+        # Few windows: gather each window's rows (padded by repeating its last one).
+        index = np.minimum(starts[:, None] + _STEPS[:longest], stops[:, None])
+        rows = values[index]
+        return np.maximum.reduce(rows, axis=1), np.minimum.reduce(rows, axis=1)
+    # Many windows (a whole recording at once): rolling maxima over every sample up to the last.
+    m = int(stops[-1]) + 1
+    every = np.zeros(m, dtype=np.int64)
+    every[stops] = starts
+    # Samples that end no window get a one-sample window (their result is not used).
+    unused = np.ones(m, dtype=bool)
+    unused[stops] = False
+    every[unused] = np.flatnonzero(unused)
+    high = np.stack([_rolling_max(values[:m, axis], every) for axis in range(3)], axis=1)
+    low = -np.stack([_rolling_max(-values[:m, axis], every) for axis in range(3)], axis=1)
+    return high[stops], low[stops]
 
 
 def rest_intervals(rest: Array, t: Array, minimum_move: float) -> list[tuple[int, int]]:
     """Rest flags → [start, stop) index pairs; moves shorter than ``minimum_move`` s are merged."""
-    edges = np.diff(np.concatenate([[0], rest.astype(np.int8), [0]]))
-    starts = np.flatnonzero(edges == 1)
-    stops = np.flatnonzero(edges == -1)
     intervals: list[tuple[int, int]] = []
-    for start, stop in zip(starts.tolist(), stops.tolist(), strict=True):
+    _extend_intervals(intervals, rest, t, 0, minimum_move)
+    return intervals
+
+
+def _extend_intervals(
+    intervals: list[tuple[int, int]], rest: Array, t: Array, offset: int, minimum_move: float
+) -> None:
+    """Append the rests of ``rest[offset:]`` (``rest[offset - 1]`` is not a rest) to the
+    rests found before it, merging as :func:`rest_intervals` does."""
+    part = rest[offset:]
+    padded = np.zeros(part.shape[0] + 2, dtype=np.int8)
+    padded[1:-1] = part
+    changes = np.flatnonzero(padded[1:] != padded[:-1]) + offset
+    for start, stop in zip(changes[0::2].tolist(), changes[1::2].tolist(), strict=True):
         if intervals and t[start] - t[intervals[-1][1] - 1] < minimum_move:
             intervals[-1] = (intervals[-1][0], stop)
         else:
             intervals.append((start, stop))
-    return intervals
+
+
+class RestIntervals:
+    """:func:`rest_intervals` of flags that grow and whose first entries are final, kept up to
+    date by looking again only at the flags after the last rest that is final."""
+
+    def __init__(self, minimum_move: float) -> None:
+        self.minimum_move = minimum_move
+        self._done: list[tuple[int, int]] = []  # the rests of flags [0, upto)
+        self._upto = 0  # 0, or the stop of the last of them: a final flag that is not a rest
+
+    def update(self, rest: Array, t: Array, final_before: int) -> list[tuple[int, int]]:
+        """The rests of ``rest``, whose flags before ``final_before`` will not change."""
+        intervals = list(self._done)
+        _extend_intervals(intervals, rest, t, self._upto, self.minimum_move)
+        for k in range(len(intervals), len(self._done), -1):
+            if intervals[k - 1][1] < final_before:
+                self._done = intervals[:k]
+                self._upto = intervals[k - 1][1]
+                break
+        return intervals

@@ -20,6 +20,7 @@ Frames: device frame in; world z up (the orientation's frame) out. SI units.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -31,11 +32,60 @@ from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedri
 from phonepose.core.move_smoother import SmootherSettings, smooth_move
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
 from phonepose.core.quaternion import Array
-from phonepose.core.rest import RestDetector, RestSettings, rest_intervals
+from phonepose.core.rest import RestDetector, RestIntervals, RestSettings
 from phonepose.core.samples import Samples
 from phonepose.core.trackers.base import Correction, Poses, Segment, Tracker, Update
 
 UP = np.array([0.0, 0.0, 1.0])
+
+# Flat indices of a 3 × 3 matrix: the diagonal, then (0,1) (1,2) (2,0), then (1,0) (2,1) (0,2).
+_DIAGONAL = np.array([0, 4, 8])
+_BELOW = np.array([1, 5, 6])
+_ABOVE = np.array([3, 7, 2])
+_SQUARES_A, _SQUARES_B = np.array([1, 0, 0]), np.array([2, 2, 1])  # yy+zz, xx+zz, xx+yy
+_PAIR_A, _PAIR_B = np.array([0, 1, 0]), np.array([1, 2, 2])  # xy, yz, xz (u indices)
+_PAIR_W = np.array([2, 0, 1])  # wz, wx, wy
+
+
+def _matrices(q: Array) -> Array:
+    """``quat.to_matrix`` of an (n, 4) stack: the same arithmetic in fewer array operations
+    (a live batch is a handful of samples, where each operation's fixed cost dominates)."""
+    q = q / np.sqrt(np.add.reduce(q * q, axis=-1))[:, None]
+    w, u = q[:, :1], q[:, 1:]
+    squares = u * u
+    pairs = u[:, _PAIR_A] * u[:, _PAIR_B]
+    wu = (w * u)[:, _PAIR_W]
+    out = np.empty((q.shape[0], 9))
+    out[:, _DIAGONAL] = 1 - 2 * (squares[:, _SQUARES_A] + squares[:, _SQUARES_B])
+    out[:, _BELOW] = 2 * (pairs - wu)
+    out[:, _ABOVE] = 2 * (pairs + wu)
+    return out.reshape(-1, 3, 3)
+
+
+def _turned(turn: Array, q: Array) -> Array:
+    """``quat.multiply(turn, q)`` of one quaternion and an (n, 4) stack, the same arithmetic."""
+    pw, px, py, pz = (float(v) for v in turn)
+    qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    out = np.empty(q.shape)
+    out[:, 0] = pw * qw - px * qx - py * qy - pz * qz
+    out[:, 1] = pw * qx + px * qw + py * qz - pz * qy
+    out[:, 2] = pw * qy - px * qz + py * qw + pz * qx
+    out[:, 3] = pw * qz + px * qy - py * qx + pz * qw
+    return out
+
+
+@dataclass
+class _Tail:
+    """What the provisional poses after the last accepted rest were computed from, and how far:
+    the next batch continues them (the same sums in the same order) instead of starting over."""
+
+    key: tuple[object, ...]
+    done: int  # rows [.., done) are computed
+    base: Array  # m, the held position they start from
+    offset: Array  # m/s², the world offset taken out of the acceleration
+    turn: Array | None  # running filter → held orientation; None while the rest lasts
+    velocity: Array  # m/s, at row done − 1
+    position: Array  # m, relative to base, at row done − 1
 
 
 @dataclass(frozen=True)
@@ -118,6 +168,7 @@ class _XioRest:
         self._final = np.zeros(0, dtype=bool)
         self._t = np.zeros(0)
         self._linear = np.zeros((0, 3))
+        self.final_before = 0  # flags of samples before this index never change again
 
     def update(self, t: Array, linear: Array) -> Array:
         self._t = np.concatenate([self._t, t])
@@ -150,6 +201,7 @@ class _XioRest:
         rest[open_:] = (~moving & final)[open_ - lo :]
         finals[open_:] = final[open_ - lo :]
         self.rest, self._final = rest, finals
+        self.final_before = open_ + int(np.count_nonzero(final[open_ - lo :]))
         return self.rest
 
 
@@ -193,6 +245,17 @@ class StrapdownTracker(Tracker):
         # refined boundary, error-state smoother only), and the last solve's refinement.
         self._begin: dict[int, int] = {}
         self._refined_start: int | None = None
+        # The per-sample arrays above are views of buffers whose capacity doubles as they fill.
+        self._n = 0
+        self._buffers: dict[str, Array] = {}
+        # Caches, so that a live batch costs the same however long the trial has run: the
+        # candidate rests (recomputed from the last final one), the provisional tail and the
+        # velocity gate's integral (both continued while what they depend on is unchanged).
+        self._intervals = RestIntervals(s.rest.minimum_move)
+        self._candidate_list: list[tuple[int, int]] | None = None
+        self._by_start: dict[int, int] = {}
+        self._tail_state: _Tail | None = None
+        self._gate_velocity: tuple[tuple[object, ...], Array] | None = None
 
     @property
     def orientation_source(self) -> str:
@@ -258,42 +321,82 @@ class StrapdownTracker(Tracker):
         )
         return start, stop
 
+    def _append(self, columns: dict[str, Array | float]) -> None:
+        """Append one block's rows to every per-sample array."""
+        m = int(np.shape(columns["_t"])[0])
+        n = self._n + m
+        if not self._buffers or n > self._buffers["_t"].shape[0]:
+            capacity = max(n, 2 * self._n, 256)
+            for name in columns:
+                old = getattr(self, name)
+                grown = np.zeros((capacity, *old.shape[1:]), dtype=old.dtype)
+                grown[: self._n] = old
+                self._buffers[name] = grown
+        for name, values in columns.items():
+            buffer = self._buffers[name]
+            buffer[self._n : n] = values
+            setattr(self, name, buffer[:n])
+        self._n = n
+
     def update(self, samples: Samples) -> Update:
         s = self.settings
-        n_before = self._t.shape[0]
+        n_before = self._n
         calibrated = (samples.accelerometer - s.bias) @ s.gain.T
         orientation, gyroscope_bias = self._orientation(samples, calibrated)
-        rotation = quat.to_matrix(orientation)
+        rotation = _matrices(orientation)
         force_world = np.einsum("nij,nj->ni", rotation, calibrated)
         flags = self._rest_flags(samples, force_world)
-        self._t = np.concatenate([self._t, samples.t])
-        self._force_world = np.concatenate([self._force_world, force_world])
-        self._rotation = np.concatenate([self._rotation, rotation])
-        gyroscope = np.nan_to_num(samples.gyroscope)
-        self._speed = np.concatenate([self._speed, np.linalg.norm(gyroscope, axis=1)])
-        self._gyroscope = np.concatenate([self._gyroscope, gyroscope])
-        self._gyroscope_bias = np.concatenate([self._gyroscope_bias, gyroscope_bias])
-        self._calibrated = np.concatenate([self._calibrated, calibrated])
-        self._accelerometer_raw = np.concatenate([self._accelerometer_raw, samples.accelerometer])
-        self._orientation_world = np.concatenate([self._orientation_world, orientation])
-        self._orientation_final = np.concatenate([self._orientation_final, orientation])
-        self._position = np.concatenate([self._position, np.zeros((len(samples), 3))])
-        self._velocity = np.concatenate([self._velocity, np.zeros((len(samples), 3))])
+        gyroscope = samples.gyroscope
+        if not np.isfinite(gyroscope).all():
+            gyroscope = np.nan_to_num(gyroscope)
+        self._append(
+            {
+                "_t": samples.t,
+                "_force_world": force_world,
+                "_rotation": rotation,
+                "_speed": np.sqrt(np.add.reduce(gyroscope * gyroscope, axis=1)),
+                "_gyroscope": gyroscope,
+                "_gyroscope_bias": gyroscope_bias,
+                "_calibrated": calibrated,
+                "_accelerometer_raw": samples.accelerometer,
+                "_orientation_world": orientation,
+                "_orientation_final": orientation,
+                "_position": 0.0,
+                "_velocity": 0.0,
+            }
+        )
         self._flags = flags
+        self._candidate_list = None
         corrections, segments = self._settle()
         self._tail()
-        n = self._t.shape[0]
-        rest = np.zeros(n, dtype=bool)
-        for start, stop in self._accepted_intervals():
-            rest[start:stop] = True
+        n = self._n
         poses = Poses(
             t=samples.t.copy(),
             orientation=orientation,
             position=self._position[n_before:n].copy(),
             velocity=self._velocity[n_before:n].copy(),
-            rest=rest[n_before:n],
+            rest=self._rest_between(n_before, n),
         )
         return Update(poses=poses, corrections=tuple(corrections), segments=tuple(segments))
+
+    def _rest_between(self, lo: int, hi: int) -> Array:
+        """Flags of samples [lo, hi): inside an accepted rest (current extent, trimmed; a rest
+        still going on is not trimmed at its end: the phone is still now)."""
+        rest = np.zeros(hi - lo, dtype=bool)
+        by_start = self._candidate_map()
+        n = self._n
+        for start in reversed(self._accepted):
+            stop = by_start.get(start)
+            if stop is not None and stop <= lo:
+                break  # this rest, and every one before it, ends before these samples
+            stop = start + 1 if stop is None else stop
+            first, last = self._trim(start, stop)
+            if stop == n:
+                last = n
+            first, last = max(first, lo), min(last, hi)
+            if first < last:
+                rest[first - lo : last - lo] = True
+        return rest
 
     def finish(self) -> Update:
         """Final poses of the open end: the last rest held, or the last move integrated."""
@@ -308,25 +411,25 @@ class StrapdownTracker(Tracker):
         )
 
     def _candidates(self) -> list[tuple[int, int]]:
-        intervals = rest_intervals(self._flags, self._t, self.settings.rest.minimum_move)
-        if self.settings.rest_detector != "xio":
-            return intervals
-        # x-io style: every stationary period counts, but a blip is not one (a hand's smooth
-        # move passes under the threshold for a moment at its peak speed).
-        shortest = self.settings.xio_minimum_rest
-        return [(a, b) for a, b in intervals if self._t[b - 1] - self._t[a] >= shortest]
+        """The candidate rests (computed once per block of samples)."""
+        if self._candidate_list is not None:
+            return self._candidate_list
+        xio = self.settings.rest_detector == "xio"
+        final = self._xio_rest.final_before if xio else self._detector.final_before
+        intervals = self._intervals.update(self._flags, self._t, final)
+        if xio:
+            # x-io style: every stationary period counts, but a blip is not one (a hand's
+            # smooth move passes under the threshold for a moment at its peak speed).
+            shortest = self.settings.xio_minimum_rest
+            intervals = [(a, b) for a, b in intervals if self._t[b - 1] - self._t[a] >= shortest]
+        self._candidate_list = intervals
+        self._by_start = dict(intervals)
+        return intervals
 
-    def _accepted_intervals(self) -> list[tuple[int, int]]:
-        """Accepted rests with their current extent, trimmed."""
-        by_start = dict(self._candidates())
-        n = self._t.shape[0]
-        out = []
-        for start in self._accepted:
-            stop = by_start.get(start, start + 1)
-            trimmed = self._trim(start, stop)
-            # A rest still going on is not trimmed at its end: the phone is still now.
-            out.append((trimmed[0], n) if stop == n else trimmed)
-        return out
+    def _candidate_map(self) -> dict[int, int]:
+        """Candidate rest start → stop."""
+        self._candidates()
+        return self._by_start
 
     def _correction_from(self, start: int) -> Correction:
         revised = self.settings.two_sided_attitude
@@ -360,12 +463,21 @@ class StrapdownTracker(Tracker):
             return None
         first = last[1] - 1
         offset = self._offset_before_move(*last)
-        velocity, _ = integrate(
-            self._t[first : start + 1], self._force_world[first : start + 1] - GRAVITY * UP - offset
-        )
+        # The same candidate is asked again at every block until the rest after it is long
+        # enough: its samples are fixed, so the integral is too.
+        key = (first, start, offset.tobytes())
+        if self._gate_velocity is not None and self._gate_velocity[0] == key:
+            end_velocity = self._gate_velocity[1]
+        else:
+            velocity, _ = integrate(
+                self._t[first : start + 1],
+                self._force_world[first : start + 1] - GRAVITY * UP - offset,
+            )
+            end_velocity = velocity[-1]
+            self._gate_velocity = (key, end_velocity)
         acceleration = self._offset(start, window_stop) - offset
         if (
-            np.linalg.norm(velocity[-1]) < s.velocity_gate
+            np.linalg.norm(end_velocity) < s.velocity_gate
             and np.linalg.norm(acceleration) < s.acceleration_gate
         ):
             return True
@@ -402,12 +514,11 @@ class StrapdownTracker(Tracker):
             if first[0] > 0:
                 self._lead_in(first[0])
                 corrections.append(self._correction_from(0))
-        by_start = dict(candidates)
+        by_start = self._candidate_map()
         last_start = self._accepted[-1]
         last = (last_start, by_start.get(last_start, last_start + 1))
-        for candidate in candidates:
-            if candidate[0] <= last_start:
-                continue
+        following = bisect.bisect_right(candidates, last_start, key=lambda c: c[0])
+        for candidate in candidates[following:]:
             verdict = self._gate(self._trim(*last), candidate)
             if verdict is None:
                 break
@@ -609,34 +720,77 @@ class StrapdownTracker(Tracker):
     def _tail(self) -> int:
         """Poses after the last accepted rest: held while it lasts, then integrated.
 
-        Returns the index they start at (the last rest's start, or 0 with no rest)."""
-        n = self._t.shape[0]
+        Returns the index they start at (the last rest's start, or 0 with no rest). Rows
+        computed at an earlier block are kept while what they depend on is unchanged (the
+        accepted rests, the last one's extent): the sums continue in the same order, so the
+        result is the same as computing them all again."""
+        n = self._n
         if not self._accepted:
-            velocity, position = integrate(self._t, self._force_world - GRAVITY * UP)
-            self._position[:] = position
-            self._velocity[:] = velocity
+            key: tuple[object, ...] = ("moving", 0)
+            if self._tail_state is None or self._tail_state.key != key:
+                zero = np.zeros(3)
+                self._start_tail(key, 0, zero, zero, None)
+            self._continue_tail()
             return 0
         hold_from = self._accepted[-1]
         begin = self._begin.get(hold_from, hold_from)  # where the solved move really ended
-        by_start = dict(self._candidates())
-        start, stop = self._trim(hold_from, by_start.get(hold_from, hold_from + 1))
-        base = self._position[begin].copy()
-        held = self._orientation_final[begin].copy()
-        if by_start.get(hold_from, 0) == n:
-            self._hold(begin, n, base)
-            self._orientation_final[begin:n] = held
+        by_start = self._candidate_map()
+        rest_stop = by_start.get(hold_from, hold_from + 1)
+        count = len(self._accepted)
+        if hold_from in by_start and rest_stop == n:
+            key = ("rest", count, hold_from, begin)
+            state = self._tail_state
+            if state is None or state.key != key:
+                base = self._position[begin].copy()
+                state = self._tail_state = _Tail(key, begin, base, UP, None, UP, UP)
+            held = self._orientation_final[begin].copy()
+            self._hold(state.done, n, state.base)
+            self._orientation_final[state.done : n] = held
+            state.done = n
             return hold_from
+        start, stop = self._trim(hold_from, rest_stop)
         stop = max(stop, begin + 1)
-        self._hold(begin, stop, base)
-        first = stop - 1
-        self._orientation_final[begin:stop] = held
-        # After the rest, the running filter's orientation, turned to continue from the held one.
-        turn = quat.multiply(held, quat.conjugate(self._orientation_world[first]))
-        self._orientation_final[stop:n] = quat.multiply(turn, self._orientation_world[stop:n])
-        offset = self._offset_before_move(start, stop)
-        velocity, position = integrate(
-            self._t[first:], self._force_world[first:] - GRAVITY * UP - offset
-        )
-        self._position[first:] = base + position
-        self._velocity[first:] = velocity
+        key = ("moving", count, hold_from, begin, start, stop)
+        if self._tail_state is None or self._tail_state.key != key:
+            base = self._position[begin].copy()
+            held = self._orientation_final[begin].copy()
+            self._hold(begin, stop, base)
+            self._orientation_final[begin:stop] = held
+            first = stop - 1
+            # After the rest, the running filter's orientation, turned to continue from the
+            # held one.
+            turn = quat.multiply(held, quat.conjugate(self._orientation_world[first]))
+            offset = self._offset_before_move(start, stop)
+            self._start_tail(key, first, base, offset, turn)
+        self._continue_tail()
         return hold_from
+
+    def _start_tail(
+        self, key: tuple[object, ...], first: int, base: Array, offset: Array, turn: Array | None
+    ) -> None:
+        """Integration from rest at sample ``first``, held at ``base``."""
+        self._position[first] = base
+        self._velocity[first] = 0.0
+        zero = np.zeros(3)
+        self._tail_state = _Tail(key, first + 1, base, offset, turn, zero, zero)
+
+    def _continue_tail(self) -> None:
+        """Integrate the tail's rows not computed yet (trapezoids over the real timestamps,
+        velocity then position, continuing the running sums)."""
+        state = self._tail_state
+        assert state is not None
+        n, done = self._n, state.done
+        if done >= n:
+            return
+        t = self._t[done - 1 : n]
+        acceleration = self._force_world[done - 1 : n] - GRAVITY * UP - state.offset
+        dt = (t[1:] - t[:-1])[:, None]
+        steps = 0.5 * (acceleration[1:] + acceleration[:-1]) * dt
+        velocity = np.cumsum(np.concatenate([state.velocity[None], steps]), axis=0)
+        steps = 0.5 * (velocity[1:] + velocity[:-1]) * dt
+        position = np.cumsum(np.concatenate([state.position[None], steps]), axis=0)
+        self._velocity[done:n] = velocity[1:]
+        self._position[done:n] = state.base + position[1:]
+        if state.turn is not None:
+            self._orientation_final[done:n] = _turned(state.turn, self._orientation_world[done:n])
+        state.velocity, state.position, state.done = velocity[-1], position[-1], n
