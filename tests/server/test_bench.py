@@ -12,6 +12,7 @@ import pytest
 
 from phonepose import bench, cli
 from phonepose.core import quaternion as quat
+from phonepose.core import simulate as sim
 from phonepose.core.samples import Recording, Samples, Truth
 
 
@@ -181,6 +182,13 @@ def test_tiny_accuracy_run_through_main_prints_one_json_object(
     assert "![fig-6.2.1" in report
     assert (tmp_path / "report" / "accuracy.json").exists()
     assert list((tmp_path / "report").glob("*.svg"))
+
+
+def test_live_batch_cost_feeds_batches_of_six_samples() -> None:
+    samples = sim.simulate("line_30cm", seed=1).samples.slice(0, 100)
+    cost, batches = bench.live_batch_cost("eskf", [samples, samples.slice(0, 12)], runs=1)
+    assert batches == 17 + 2  # ceil(100 / 6) and 12 / 6
+    assert math.isfinite(cost) and cost >= 0.0
 
 
 def test_bench_load_is_not_implemented_yet(capsys: pytest.CaptureFixture[str]) -> None:

@@ -109,6 +109,7 @@ GRADES = ("recorded", "browser")
 SPEED_RUNS = 3  # best of
 SPEED_REQUIREMENT = 100_000.0  # samples/s, the default tracker on one core
 SPEED_SIMULATED_RATE_HZ = 1500.0  # Hz, when no BROAD file: all trajectories at this rate (~56k)
+LIVE_BATCH_SAMPLES = 6  # samples per phone batch live (60 Hz, 10 batches per second)
 
 # --- Requirements on the default tracker with six-face calibration: (label, key, limit) ---
 # key = (trajectory, figure); figures are in cm or % as named.
@@ -1498,8 +1499,34 @@ def speed_recording(datasets: Path) -> tuple[Recording, str]:
     )
 
 
+def live_trials() -> list[Samples]:
+    """Every simulated trajectory at the browser's 60 Hz, one trial each (seed 0)."""
+    return [sim.simulate(trajectory, seed=0).samples for trajectory in sim.TRAJECTORIES]
+
+
+def live_batch_cost(
+    name: str, trials: Sequence[Samples], *, runs: int = SPEED_RUNS
+) -> tuple[float, int]:
+    """CPU ms per live batch: each trial fed to a new tracker in batches of
+    ``LIVE_BATCH_SAMPLES``, as the live server calls ``update``; the best of ``runs``, and
+    the number of batches per run."""
+    best, batches = math.inf, 0
+    for _ in range(runs):
+        batches, cpu = 0, 0.0
+        for samples in trials:
+            tracker = trackers.create(name)
+            started = time.process_time()
+            for start in range(0, len(samples), LIVE_BATCH_SAMPLES):
+                tracker.update(samples.slice(start, start + LIVE_BATCH_SAMPLES))
+                batches += 1
+            cpu += time.process_time() - started
+        best = min(best, 1000.0 * cpu / max(batches, 1))
+    return best, batches
+
+
 def speed(args: argparse.Namespace) -> int:
     recording, description = speed_recording(_datasets_folder(args))
+    trials = live_trials()
     n = len(recording.samples)
     default = trackers.default_name()
     rows: dict[str, dict[str, float]] = {}
@@ -1510,11 +1537,13 @@ def speed(args: argparse.Namespace) -> int:
             replay(recording, name)
             best = min(best, time.perf_counter() - started)
             best_cpu = min(best_cpu, time.process_time() - started_cpu)
+        live_ms, live_batches = live_batch_cost(name, trials)
         rows[name] = {
             "best_s": best,
             "samples_per_s": n / best,
             "best_cpu_s": best_cpu,
             "samples_per_cpu_s": n / best_cpu if best_cpu > 0 else math.inf,
+            "live_batch_cpu_ms": live_ms,
         }
     # The requirement is per core: judged on this process's CPU time, which a machine shared
     # with other work does not inflate as it does the wall clock (both are printed).
@@ -1535,6 +1564,8 @@ def speed(args: argparse.Namespace) -> int:
                     "runs": SPEED_RUNS,
                     "trackers": rows,
                     "requirement_samples_per_s": SPEED_REQUIREMENT,
+                    "live_batch_samples": LIVE_BATCH_SAMPLES,
+                    "live_batches": live_batches,
                     "default_tracker": default,
                     "pass": passed,
                 },
@@ -1546,7 +1577,14 @@ def speed(args: argparse.Namespace) -> int:
         sys.stdout.write(f"phonepose bench speed: {description}, best of {SPEED_RUNS}\n\n")
         sys.stdout.write(
             text_table(
-                ["tracker", "best wall s", "samples/s (wall)", "best CPU s", "samples/CPU s"],
+                [
+                    "tracker",
+                    "best wall s",
+                    "samples/s (wall)",
+                    "best CPU s",
+                    "samples/CPU s",
+                    "CPU ms per live batch",
+                ],
                 [
                     [
                         name,
@@ -1554,6 +1592,7 @@ def speed(args: argparse.Namespace) -> int:
                         f"{r['samples_per_s']:,.0f}",
                         f"{r['best_cpu_s']:.3f}",
                         f"{r['samples_per_cpu_s']:,.0f}",
+                        f"{r['live_batch_cpu_ms']:.3f}",
                     ]
                     for name, r in rows.items()
                 ],
@@ -1561,6 +1600,10 @@ def speed(args: argparse.Namespace) -> int:
             + "\n\n"
             + verdict
             + "\n"
+            + f"Live batch: every simulated trajectory at 60 Hz ({live_batches} batches), fed "
+            f"{LIVE_BATCH_SAMPLES} samples per update() call as the live server does (one "
+            f"phone's batch, 10 per second), CPU time per call including the moves solved, "
+            f"best of {SPEED_RUNS}\n"
         )
     return 0
 
