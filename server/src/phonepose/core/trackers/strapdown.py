@@ -255,7 +255,8 @@ class StrapdownTracker(Tracker):
         self._candidate_list: list[tuple[int, int]] | None = None
         self._by_start: dict[int, int] = {}
         self._tail_state: _Tail | None = None
-        self._gate_velocity: tuple[tuple[object, ...], Array] | None = None
+        # Candidate (with the rest before it) → speed and acceleration the gates test.
+        self._gate_figures: dict[tuple[object, ...], tuple[float, float]] = {}
 
     @property
     def orientation_source(self) -> str:
@@ -265,12 +266,11 @@ class StrapdownTracker(Tracker):
         """Device → world and a gyro bias estimate (rad/s); fusions level on the *calibrated*
         accelerometer. Sources without a bias estimate report zero."""
         s = self.settings
-        no_bias = np.zeros((len(samples), 3))
         if s.orientation == "os":
             q = samples.os_orientation
             if not np.all(np.isfinite(q)):
                 raise ValueError("this tracker needs the OS orientation (os_q* columns)")
-            return quat.normalize(q), no_bias
+            return quat.normalize(q), np.zeros((len(samples), 3))
         assert self._vqf is not None
         if self._imufusion is not None:
             bias = self._vqf.update(samples.t, samples.gyroscope, calibrated).gyroscope_bias
@@ -461,25 +461,24 @@ class StrapdownTracker(Tracker):
         window_stop = self._first_window_stop(start)
         if window_stop >= n and not closed:
             return None
-        first = last[1] - 1
-        offset = self._offset_before_move(*last)
         # The same candidate is asked again at every block until the rest after it is long
-        # enough: its samples are fixed, so the integral is too.
-        key = (first, start, offset.tobytes())
-        if self._gate_velocity is not None and self._gate_velocity[0] == key:
-            end_velocity = self._gate_velocity[1]
+        # enough; what the gates test depends only on samples that are fixed by then.
+        key = (last, start, window_stop)
+        if key in self._gate_figures:
+            speed, acceleration = self._gate_figures[key]
         else:
+            first = last[1] - 1
+            offset = self._offset_before_move(*last)
             velocity, _ = integrate(
                 self._t[first : start + 1],
                 self._force_world[first : start + 1] - GRAVITY * UP - offset,
             )
-            end_velocity = velocity[-1]
-            self._gate_velocity = (key, end_velocity)
-        acceleration = self._offset(start, window_stop) - offset
-        if (
-            np.linalg.norm(end_velocity) < s.velocity_gate
-            and np.linalg.norm(acceleration) < s.acceleration_gate
-        ):
+            speed = float(np.linalg.norm(velocity[-1]))
+            acceleration = float(np.linalg.norm(self._offset(start, window_stop) - offset))
+            if len(self._gate_figures) >= 32:  # candidates since older rests
+                self._gate_figures.clear()
+            self._gate_figures[key] = (speed, acceleration)
+        if speed < s.velocity_gate and acceleration < s.acceleration_gate:
             return True
         return None if not closed else False
 
@@ -748,10 +747,11 @@ class StrapdownTracker(Tracker):
             self._orientation_final[state.done : n] = held
             state.done = n
             return hold_from
-        start, stop = self._trim(hold_from, rest_stop)
-        stop = max(stop, begin + 1)
-        key = ("moving", count, hold_from, begin, start, stop)
+        # The trimmed extent is a function of these (the sample times are fixed).
+        key = ("moving", count, hold_from, begin, rest_stop)
         if self._tail_state is None or self._tail_state.key != key:
+            start, stop = self._trim(hold_from, rest_stop)
+            stop = max(stop, begin + 1)
             base = self._position[begin].copy()
             held = self._orientation_final[begin].copy()
             self._hold(begin, stop, base)
