@@ -54,6 +54,18 @@ def _receive_until(ws: WebSocketTestSession, kind: str) -> dict[str, Any]:
     raise AssertionError(f"no {kind} message")
 
 
+def _receive_kinds(ws: WebSocketTestSession, *kinds: str) -> dict[str, dict[str, Any]]:
+    """The first message of each kind, in whatever order they come (a pose does not wait
+    for its batch's fsync; the ack does)."""
+    found: dict[str, dict[str, Any]] = {}
+    for _ in range(40):
+        message: dict[str, Any] = ws.receive_json()
+        found.setdefault(message["type"], message)
+        if all(kind in found for kind in kinds):
+            return found
+    raise AssertionError(f"not all of {kinds}: {sorted(found)}")
+
+
 def _open_trial(ws: WebSocketTestSession, device_id: str = "phone-1") -> str:
     ws.send_json({"type": "hello", "protocol": 1, "device_id": device_id, "user_agent": "test"})
     welcome = _receive_until(ws, "welcome")
@@ -73,8 +85,9 @@ def test_phone_to_viewer_round_trip(client: TestClient, tmp_path: Path) -> None:
         with client.websocket_connect("/ws/phone") as phone:
             trial_id = _open_trial(phone)
             phone.send_json(_batch(0, 0))
-            assert _receive_until(phone, "ack") == {"type": "ack", "seq": 0, "samples": 3}
-            own_pose = _receive_until(phone, "pose")
+            answers = _receive_kinds(phone, "ack", "pose")
+            assert answers["ack"] == {"type": "ack", "seq": 0, "samples": 3}
+            own_pose = answers["pose"]
             assert own_pose["trial_id"] == trial_id
             pose = _receive_until(viewer, "pose")
             assert pose["phone_id"] == "phone-1" and pose["seq"] == 0

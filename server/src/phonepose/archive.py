@@ -312,9 +312,14 @@ class TrialWriter:
     def closed(self) -> bool:
         return self._closed
 
-    def append(self, seq: int, samples: list[dict[str, Any]], *, received_ms: int) -> None:
+    def append(
+        self, seq: int, samples: list[dict[str, Any]], *, received_ms: int, sync: bool = True
+    ) -> None:
         """Write one batch and fsync it; raises ArchiveError if that fails (then nothing of
-        this batch is in the file, and the batch may be sent again with the same seq)."""
+        this batch is in the file, and the batch may be sent again with the same seq).
+
+        ``sync=False`` leaves the fsync to a later :meth:`sync`, which then covers every batch
+        written before it (the live path acknowledges them together: group commit)."""
         if self._closed:
             raise ArchiveError(f"trial {self.trial_id} is closed")
         if self._broken is not None:
@@ -337,7 +342,8 @@ class TrialWriter:
                     self.folder / SAMPLES, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644
                 )
             _write_all(self._descriptor, line + b"\n")
-            os.fsync(self._descriptor)
+            if sync:
+                os.fsync(self._descriptor)
         except OSError as error:
             self._cut_back()
             raise ArchiveError(_storage_message("could not store the batch", error)) from error
@@ -382,10 +388,24 @@ class TrialWriter:
         self.meta.update(json_safe(fields))
         self._save()
 
+    def sync(self) -> None:
+        """fsync every batch written so far; ArchiveError if the disk refuses (the trial then
+        takes no more batches: what was acknowledged before is safe, the rest is not)."""
+        descriptor = self._descriptor
+        if descriptor is None or self._closed:
+            return
+        try:
+            os.fsync(descriptor)
+        except OSError as error:
+            self._broken = _storage_message("could not store the batch", error)
+            raise ArchiveError(self._broken) from error
+
     def close(self, *, status: str = "complete", **fields: Any) -> dict[str, Any]:
         if status not in STATUSES:
             raise ValueError(f"unknown status {status!r}")
         if self._descriptor is not None:
+            with contextlib.suppress(OSError):
+                os.fsync(self._descriptor)  # batches written without their own fsync
             with contextlib.suppress(OSError):
                 os.close(self._descriptor)
             self._descriptor = None

@@ -107,6 +107,7 @@ def serve(settings: Settings) -> int:
                 log_level=settings.log_level,
                 ws="websockets-sansio",
                 ws_max_size=settings.max_message_bytes,
+                ws_per_message_deflate=False,  # small JSON on a LAN: zlib costs more than it saves
             )
         )
     ]
@@ -120,6 +121,7 @@ def serve(settings: Settings) -> int:
                     log_level=settings.log_level,
                     ws="websockets-sansio",
                     ws_max_size=settings.max_message_bytes,
+                    ws_per_message_deflate=False,  # zlib costs more CPU than it saves
                     lifespan="off",
                     ssl_certfile=str(certificate.certificate),
                     ssl_keyfile=str(certificate.key),

@@ -20,7 +20,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import enum
-import functools
 import json
 import logging
 import secrets
@@ -164,6 +163,9 @@ class Trial:
     samples: int = 0
     last_t: float | None = None
     last_pose: dict[str, Any] | None = None
+    synced_seq: int = -1  # the last batch fsynced and acknowledged
+    synced_samples: int = 0  # samples stored up to it
+    sync_task: asyncio.Task[None] | None = None
 
     @property
     def trial_id(self) -> str:
@@ -348,6 +350,7 @@ class Hub:
         self.limits = limits or LiveLimits()
         self.phones: dict[str, Phone] = {}
         self.viewers: set[Viewer] = set()
+        self._audiences: dict[str, list[Viewer]] = {}  # phone → viewers it goes to (a cache)
         self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
         self.announced_ms = 0.0  # server clock of the last phones message
 
@@ -417,6 +420,7 @@ class Hub:
         session = self.pairings.session(token)
         viewer = Viewer(socket, session, sees_all=self.open_access or self.key_valid(key))
         self.viewers.add(viewer)
+        self._audiences_changed()
         await socket.send_json(self._viewer_welcome(viewer))
         viewer.post_phones(self.phones_message(viewer))
         for phone in self.phones.values():
@@ -436,23 +440,36 @@ class Hub:
                     continue
                 if isinstance(message, Watch):
                     viewer.watching = set(message.phone_ids)
+                    self._audiences_changed()
                 elif isinstance(message, Ping):
                     viewer.post_event({"type": "pong", "id": message.id})
         except WebSocketDisconnect:
             pass
         finally:
             self.viewers.discard(viewer)
+            self._audiences_changed()
             pump.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await pump
 
+    def _audience(self, phone_id: str) -> list[Viewer]:
+        """The viewers a phone's messages go to; cached until viewers, watches or pairings
+        change (with a hundred of each, asking every viewer at every batch costs more than
+        the tracker)."""
+        found = self._audiences.get(phone_id)
+        if found is None:
+            found = self._audiences[phone_id] = [v for v in self.viewers if v.wants(phone_id)]
+        return found
+
+    def _audiences_changed(self) -> None:
+        self._audiences.clear()
+
     def _to_viewers(self, phone: Phone, message: dict[str, Any], *, event: bool) -> None:
-        for viewer in self.viewers:
-            if viewer.wants(phone.phone_id):
-                if event:
-                    viewer.post_event(message)
-                else:
-                    viewer.post_pose(message)
+        for viewer in self._audience(phone.phone_id):
+            if event:
+                viewer.post_event(message)
+            else:
+                viewer.post_pose(message)
 
     # -- phones ----------------------------------------------------------------------------
 
@@ -499,6 +516,8 @@ class Hub:
                                 "open the phone link from the viewer again",
                             )
                     elif isinstance(message, Ping):
+                        if phone is not None and phone.trial is not None:
+                            await self._synced(phone.trial)  # a pong follows the acks before it
                         await socket.send_json({"type": "pong", "id": message.id})
                     elif phone is None or stage is not Stage.READY:
                         raise ProtocolError("not_ready", "send hello first")
@@ -600,6 +619,8 @@ class Hub:
             hidden_intervals=list(meta.get("hidden_intervals") or []),
             next_seq=writer.next_seq,
             samples=writer.samples,
+            synced_seq=writer.next_seq - 1,  # what the archive holds after a restart is on disk
+            synced_samples=writer.samples,
             last_t=writer.last_t,
         )
         samples = recording.samples
@@ -625,6 +646,7 @@ class Hub:
             return None
 
     def _pair(self, message: Hello, phone: Phone) -> bool:
+        self._audiences_changed()
         if message.pair is None:
             return self.pairings.paired(phone.phone_id)
         return self.pairings.join(message.pair, phone.phone_id) is not None
@@ -846,6 +868,9 @@ class Hub:
     async def _stop_trial(self, phone: Phone) -> None:
         if phone.trial is None:
             raise ProtocolError("not_ready", "no trial is open")
+        await self._synced(phone.trial)  # the last acks before trial_stopped
+        if phone.trial is None:
+            raise ProtocolError("not_ready", "no trial is open")
         await self._send_phone(phone, self._close_trial(phone, status="complete"))
 
     async def _send_phone(self, phone: Phone, message: dict[str, Any]) -> None:
@@ -872,7 +897,12 @@ class Hub:
             )
         if batch.seq < trial.next_seq:
             # Already stored (a resend after a lost ack): acknowledge again, store nothing.
-            await socket.send_json({"type": "ack", "seq": batch.seq, "samples": trial.samples})
+            if batch.seq <= trial.synced_seq:
+                await socket.send_json(
+                    {"type": "ack", "seq": trial.synced_seq, "samples": trial.synced_samples}
+                )
+            else:
+                self._sync_soon(phone, trial)  # its ack comes with the fsync under way
             return
         if batch.seq > trial.next_seq:
             raise ProtocolError(
@@ -891,11 +921,10 @@ class Hub:
         received = _now_ms()
         if raw is None:
             raw = [sample.model_dump(exclude_none=True) for sample in batch.samples]
-        store = functools.partial(trial.writer.append, batch.seq, raw, received_ms=int(received))
         try:
-            # One connection's messages are handled in order, so its trial's appends never
-            # overlap; other phones go on meanwhile.
-            await asyncio.get_running_loop().run_in_executor(self._storage, store)
+            # Written now (to the page cache: microseconds), fsynced by _sync with whatever
+            # else arrives meanwhile, and acknowledged only then.
+            trial.writer.append(batch.seq, raw, received_ms=int(received), sync=False)
         except ArchiveError as error:
             raise ProtocolError("storage", str(error), seq=batch.seq) from None
         trial.next_seq = batch.seq + 1
@@ -904,7 +933,7 @@ class Hub:
         phone.sample_times.extend(s.t for s in batch.samples)
         while phone.sample_times and phone.sample_times[0] < trial.last_t - RATE_WINDOW:
             phone.sample_times.popleft()
-        await socket.send_json({"type": "ack", "seq": batch.seq, "samples": trial.samples})
+        self._sync_soon(phone, trial)
         if received - self.announced_ms >= ANNOUNCE_INTERVAL_MS:
             # Viewers' phone lists carry sample counts and rates: refresh them now and then
             # (once a second for all phones, not once per phone).
@@ -920,11 +949,41 @@ class Hub:
         if pose is not None:
             text = _encode(pose)  # once, for the phone and every viewer
             await socket.send_text(text)
-            for viewer in self.viewers:
-                if viewer.wants(phone.phone_id):
-                    viewer.post_pose(pose, text)
+            for viewer in self._audience(phone.phone_id):
+                viewer.post_pose(pose, text)
         for message in self._forward_update(phone, trial, update, poses_done=True):
             await socket.send_json(message)
+
+    def _sync_soon(self, phone: Phone, trial: Trial) -> None:
+        if trial.sync_task is None or trial.sync_task.done():
+            trial.sync_task = asyncio.create_task(self._sync(phone, trial))
+
+    async def _sync(self, phone: Phone, trial: Trial) -> None:
+        """Group commit: fsync what is written, then acknowledge up to the last batch it holds.
+
+        A phone's batches are acknowledged only once on disk, as before, but one fsync covers
+        every batch that arrived while the previous one ran (an fsync takes milliseconds; a
+        phone sends a batch every 100 ms; a hundred phones would otherwise queue their fsyncs).
+        The pose of a batch does not wait for it.
+        """
+        loop = asyncio.get_running_loop()
+        while trial.synced_seq < trial.next_seq - 1 and not trial.writer.closed:
+            target, samples = trial.next_seq - 1, trial.samples
+            try:
+                await loop.run_in_executor(self._storage, trial.writer.sync)
+            except ArchiveError as error:
+                if not trial.writer.closed:
+                    await self._send_phone(
+                        phone, ProtocolError("storage", str(error), seq=target).to_message()
+                    )
+                return
+            trial.synced_seq, trial.synced_samples = target, samples
+            await self._send_phone(phone, {"type": "ack", "seq": target, "samples": samples})
+
+    async def _synced(self, trial: Trial) -> None:
+        """Wait until every written batch of the trial is fsynced and acknowledged."""
+        while trial.sync_task is not None and not trial.sync_task.done():
+            await asyncio.shield(trial.sync_task)
 
     def _forward_update(
         self, phone: Phone, trial: Trial, update: Update, *, poses_done: bool = False

@@ -59,8 +59,16 @@ def rotate(q: Array, v: Array) -> Array:
     w = q[..., :1]
     u = q[..., 1:]
     # v' = v + 2w(u × v) + 2u × (u × v), the expanded sandwich product.
-    uv = np.cross(u, v)
-    return v + 2.0 * w * uv + 2.0 * np.cross(u, uv)
+    uv = _cross(u, v)
+    return v + 2.0 * w * uv + 2.0 * _cross(u, uv)
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """a × b over the last axis, broadcast: np.cross's arithmetic without its per-call axis
+    handling, which costs more than the products for the few vectors of a live batch."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
 def to_matrix(q: Array) -> Array:
