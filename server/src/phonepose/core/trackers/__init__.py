@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from phonepose.core.move_smoother import SmootherSettings
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestSettings
 from phonepose.core.trackers.base import Tracker
@@ -36,6 +37,11 @@ HAND_RESTS = RestSettings(
     horizontal_acceleration=0.12, vertical_acceleration=0.12, gyroscope_std=0.05
 )
 
+# The hand's sway averages out of a rest window's mean acceleration (windows of 1.5–2.3 s):
+# 0.002 m/s², not the smoother's generic 0.01, which shortens every line; a white acceleration
+# error of 0.008 m/s²/√Hz (generic 0.0045) keeps the 1σ honest then (tuned on seeds 0–99).
+ESKF_SMOOTHER = SmootherSettings(rest_acceleration_sigma=0.002, noise_density=0.008)
+
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
     "eskf": (
@@ -44,7 +50,12 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
         "velocity; velocity random walk), with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
-            "eskf", version="eskf-2", orientation="vqf", correction="error_state", rest=HAND_RESTS
+            "eskf",
+            version="eskf-3",
+            orientation="vqf",
+            correction="error_state",
+            rest=HAND_RESTS,
+            smoother=ESKF_SMOOTHER,
         ),
     ),
     "smoother": (
