@@ -205,7 +205,7 @@ def test_live_viewer_renders_turns_the_model_and_shows_every_phone(
     assert f"pair={code}" in (qr.get_attribute("src") or "").replace("%3D", "=")
 
     phone, sensors = open_phone(context, server, console_errors, "phone")
-    open_phone(other_context, server, console_errors, "second phone")
+    second, _ = open_phone(other_context, server, console_errors, "second phone")
     wait_for(lambda: len(state(viewer)["phonesSeen"]) >= 2, EVENTS_TIMEOUT, "two phones drawn")
     device_id = phone.evaluate("() => window.__phonepose.deviceId")
     viewer.locator(f'[data-phone-id="{device_id}"]').click()
@@ -237,12 +237,16 @@ def test_live_viewer_renders_turns_the_model_and_shows_every_phone(
     assert turned["cameraMode"] == "top" and turned["pathPoints"] > 0
     assert turned["pathLength"] >= 0.0 and turned["plotPoints"] > 0
     assert turned["selected"] in turned["phonesSeen"]
-    # Two phones, two colours in the list.
-    swatches = viewer.locator("[data-testid=phone-item] .swatch")
-    expect(swatches).to_have_count(2)
-    colours = {
-        swatches.nth(k).evaluate("e => getComputedStyle(e).backgroundColor") for k in range(2)
-    }
+    # Two phones, two colours in the list (the session's server may still list phones of
+    # earlier tests whose trials wait to be resumed: look at these two).
+    ours = (device_id, second.evaluate("() => window.__phonepose.deviceId"))
+    swatches = [
+        viewer.locator(f'[data-testid=phone-item][data-phone-id="{phone_id}"] .swatch')
+        for phone_id in ours
+    ]
+    for swatch in swatches:
+        expect(swatch).to_have_count(1)
+    colours = {swatch.evaluate("e => getComputedStyle(e).backgroundColor") for swatch in swatches}
     assert len(colours) == 2, colours
     # A move, then a rest: the tracker corrects the move and the viewer splices it in.
     play(sensors, moving, MOVE_S + REST_AFTER_MOVE_S)
