@@ -217,7 +217,11 @@ def test_a_stalled_viewer_slows_neither_the_phone_nor_the_archive(server: Server
 
 def test_the_real_server_limits_message_size_and_checks_origins(server: Server) -> None:
     phone = server.ws("/ws/phone")
-    phone.send("x" * (2 * 1024 * 1024))  # over max_message_bytes (1 MiB): uvicorn's ws_max_size
+    # Just over max_message_bytes (1 MiB): uvicorn's ws_max_size refuses it from the frame's
+    # header. A little over, so the whole frame fits the loopback socket's buffers and the
+    # client is still there to read the close (with much more, the server's close can reset
+    # the connection while the client is still writing).
+    phone.send("x" * (1024 * 1024 + 1024))
     with pytest.raises(ConnectionClosed) as closed:
         phone.recv(timeout=WAIT_S)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
