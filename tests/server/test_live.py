@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 from typing import Any
 
@@ -416,7 +417,7 @@ def test_silent_phone_is_timed_out_and_its_trial_closed_later(tmp_path: Path) ->
             pass
         assert message["code"] == 4010
     hub: Hub = client.app.state.hub  # type: ignore[attr-defined]
-    hub.reap()
+    asyncio.run(hub.reap())
     assert "silent" not in hub.phones
     assert Archive(tmp_path / "recordings").meta(trial_id)["status"] == "complete"
 

@@ -13,7 +13,7 @@ from fastapi import Depends, FastAPI, Request, WebSocket
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from phonepose import __version__, api_trials, security, viewer_routes
+from phonepose import __version__, api_trials, security, tracking, viewer_routes
 from phonepose.archive import Archive, ArchiveError
 from phonepose.core import trackers
 from phonepose.live import Hub, LiveLimits
@@ -73,16 +73,22 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
         access_key=settings.access_key,
         phone_url=phone_url(settings),
         limits=_limits(settings),
+        tracking=tracking.make(
+            tracking.default_workers()
+            if settings.tracker_workers is None
+            else settings.tracker_workers
+        ),
     )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        hub.start()
         reaper = asyncio.create_task(hub.run_reaper())
         yield
         reaper.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await reaper
-        hub.close_all(status="interrupted")
+        await hub.close_all(status="interrupted")
 
     app = FastAPI(title="phonepose", version=__version__, lifespan=lifespan)
     app.state.settings = settings

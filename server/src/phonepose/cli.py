@@ -81,6 +81,7 @@ def serve(settings: Settings) -> int:
 
     from phonepose.app import create_app
     from phonepose.netinfo import lan_addresses, terminal_qr
+    from phonepose.runtime import settle_gc
     from phonepose.security import exposure_warning, prepare_access, redact_secrets
     from phonepose.tls import ensure_certificate
 
@@ -169,10 +170,22 @@ def serve(settings: Settings) -> int:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop)
+        settle_gc()  # the app is built: keep the collector out of the live path
         await asyncio.gather(*(server.serve() for server in servers))
 
-    asyncio.run(main())
+    with asyncio.Runner(loop_factory=_loop_factory()) as runner:
+        runner.run(main())
     return 0
+
+
+def _loop_factory() -> Any:
+    """uvloop's event loop when installed (a dependency: WebSocket I/O costs about half as much
+    CPU on it as on asyncio's own loop), else asyncio's."""
+    try:
+        import uvloop
+    except ImportError:
+        return None
+    return uvloop.new_event_loop
 
 
 # -- small commands ------------------------------------------------------------------------
@@ -443,6 +456,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=10.0, help="load: s of streaming")
     bench.add_argument("--key", default=None, help="load: the access key viewers give")
     bench.add_argument("--profile", default=None, help="load: cProfile the server into this file")
+    bench.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="load: every phone makes the same motion at the same time (the worst case)",
+    )
+    bench.add_argument(
+        "--tracker-workers",
+        type=int,
+        default=None,
+        help="load: the server's tracker worker processes (default: the server's default)",
+    )
     bench.add_argument("--json", action="store_true", help="print JSON")
     schema = sub.add_parser("schema", help="print the protocol's JSON Schema")
     schema.add_argument(

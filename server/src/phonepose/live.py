@@ -20,7 +20,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import enum
-import json
 import logging
 import secrets
 import time
@@ -29,29 +28,14 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
+import orjson
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from phonepose import protocol
 from phonepose.archive import Archive, ArchiveError, TrialWriter
-from phonepose.core import quaternion as quat
 from phonepose.core import trackers
-from phonepose.core.calibration import (
-    GRAVITY,
-    AccelerometerCalibration,
-    CalibrationError,
-    calibrate,
-)
+from phonepose.core.calibration import AccelerometerCalibration, CalibrationError, calibrate
 from phonepose.core.samples import Samples
-from phonepose.core.trackers.base import (
-    Correction,
-    Poses,
-    Segment,
-    StartFrame,
-    Tracker,
-    TrajectoryBuilder,
-    Update,
-)
 from phonepose.pairing import Pairings, ViewerSession
 from phonepose.protocol import (
     Batch,
@@ -63,12 +47,22 @@ from phonepose.protocol import (
     Visibility,
     Watch,
 )
+from phonepose.tracking import (
+    Final,
+    InProcess,
+    Output,
+    Trackers,
+    TrackingLost,
+    TrialSpec,
+    encode,
+)
 
 log = logging.getLogger("phonepose.live")
 
 ANNOUNCE_INTERVAL_MS = 1000.0  # ms between refreshes of the viewers' phone list while streaming
 RATE_WINDOW = 2.0  # s of sample times over which the sample rate is measured
 PATH_POINTS_LIMIT = 4000  # path points kept in a slow viewer's mailbox before old ones go
+POSES_WAITING_LIMIT = 700  # poses (of ~6 points) kept for a slow viewer before old ones go
 EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer before old ones go
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
 MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
@@ -108,20 +102,6 @@ def _round_list(values: Any, digits: int) -> list[float]:
     return [round(float(v), digits) for v in values]
 
 
-def samples_from_batch(batch: Batch) -> Samples:
-    """Validated wire samples → arrays (NaN where the phone sent null)."""
-    nan3 = [np.nan] * 3
-    nan4 = [np.nan] * 4
-    rows = batch.samples
-    return Samples.create(
-        t=np.array([s.t for s in rows]),
-        accelerometer=np.array([s.a for s in rows]),
-        gyroscope=np.array([s.w if s.w is not None else nan3 for s in rows]),
-        os_orientation=np.array([s.q if s.q is not None else nan4 for s in rows]),
-        linear_acceleration=np.array([s.la if s.la is not None else nan3 for s in rows]),
-    )
-
-
 class Stage(enum.Enum):
     AWAITING_HELLO = "awaiting_hello"
     READY = "ready"
@@ -148,21 +128,19 @@ class RateLimit:
 
 @dataclass
 class Trial:
+    """An open trial: its archive writer and how far it got. Its tracker is the hub's
+    :class:`~phonepose.tracking.Trackers` engine's to run (in a worker process, usually)."""
+
     writer: TrialWriter
-    tracker: Tracker
-    tracker_name: str
+    spec: TrialSpec
     kind: str
     truth: dict[str, Any] | None = None
     calibration_id: str | None = None
-    start_frame: StartFrame = field(default_factory=StartFrame)
-    builder: TrajectoryBuilder = field(default_factory=TrajectoryBuilder)
-    times: list[np.ndarray] = field(default_factory=list)  # sample times of every batch
-    measurements: list[dict[str, Any]] = field(default_factory=list)
     hidden_intervals: list[list[float | None]] = field(default_factory=list)
     next_seq: int = 0
     samples: int = 0
     last_t: float | None = None
-    last_pose: dict[str, Any] | None = None
+    last_pose: str | None = None  # the last pose message, encoded
     synced_seq: int = -1  # the last batch fsynced and acknowledged
     synced_samples: int = 0  # samples stored up to it
     sync_task: asyncio.Task[None] | None = None
@@ -172,10 +150,9 @@ class Trial:
         trial_id: str = self.writer.trial_id
         return trial_id
 
-    def all_times(self) -> np.ndarray:
-        if len(self.times) > 1:
-            self.times = [np.concatenate(self.times)]
-        return self.times[0] if self.times else np.zeros(0)
+    @property
+    def tracker_name(self) -> str:
+        return self.spec.tracker_name
 
 
 @dataclass
@@ -212,16 +189,21 @@ class Phone:
 
 
 class Viewer:
-    """A viewer connection with a mailbox: the latest pose per phone, and ordered events."""
+    """A viewer connection with a mailbox: the poses per phone not yet sent, and ordered events.
+
+    Poses are kept encoded, as the tracker made them. When a viewer keeps up, each is sent as
+    it is; when it falls behind, the waiting poses of a phone go out as one (the newest, with
+    the path and series of all of them, so its plots have no gap), and the oldest go first when
+    too many wait: a slow viewer only ever misses old poses, and never slows a phone.
+    """
 
     def __init__(self, socket: WebSocket, session: ViewerSession, *, sees_all: bool) -> None:
         self.socket = socket
         self.session = session
         self.sees_all = sees_all
         self.watching: set[str] = set()  # empty: every phone it may see
-        self._poses: dict[str, dict[str, Any]] = {}
-        self._texts: dict[str, str] = {}  # the encoded pose, while it is the one waiting
-        self._events: deque[dict[str, Any]] = deque()
+        self._poses: dict[str, tuple[str, deque[str]]] = {}  # phone → (trial, poses waiting)
+        self._events: deque[str] = deque()
         self._phones: dict[str, Any] | None = None
         self._wake = asyncio.Event()
 
@@ -235,22 +217,13 @@ class Viewer:
         self._phones = message
         self._wake.set()
 
-    def post_pose(self, message: dict[str, Any], text: str | None = None) -> None:
-        """The newest pose of a phone; ``text`` is its JSON when already encoded."""
-        phone_id = message["phone_id"]
+    def post_pose(self, phone_id: str, trial_id: str, text: str) -> None:
+        """The newest pose of a phone, encoded."""
         waiting = self._poses.get(phone_id)
-        self._texts.pop(phone_id, None)
-        if waiting is not None and waiting["trial_id"] == message["trial_id"]:
-            # Not yet sent: replace the pose, keep the path and series so nothing has a gap.
-            path = waiting["path"] + message["path"]
-            series = {
-                key: (waiting["series"][key] + values)[-PATH_POINTS_LIMIT:]
-                for key, values in message["series"].items()
-            }
-            message = {**message, "path": path[-PATH_POINTS_LIMIT:], "series": series}
-        elif text is not None:
-            self._texts[phone_id] = text
-        self._poses[phone_id] = message
+        if waiting is not None and waiting[0] == trial_id:
+            waiting[1].append(text)
+        else:  # a new trial's poses replace an old one's
+            self._poses[phone_id] = (trial_id, deque([text], maxlen=POSES_WAITING_LIMIT))
         self._wake.set()
 
     def post_event(self, message: dict[str, Any]) -> None:
@@ -261,14 +234,20 @@ class Viewer:
         """
         phone_ids = [message["phone_id"]] if "phone_id" in message else list(self._poses)
         for phone_id in phone_ids:
-            waiting = self._poses.pop(phone_id, None)
-            self._texts.pop(phone_id, None)
-            if waiting is not None:
-                self._events.append(waiting)
-        self._events.append(message)
+            text = self._take_pose(phone_id)
+            if text is not None:
+                self._events.append(text)
+        self._events.append(encode(message))
         while len(self._events) > EVENTS_LIMIT:
             self._events.popleft()
         self._wake.set()
+
+    def _take_pose(self, phone_id: str) -> str | None:
+        waiting = self._poses.pop(phone_id, None)
+        if waiting is None:
+            return None
+        texts = waiting[1]
+        return texts[0] if len(texts) == 1 else _merge_poses(texts)
 
     async def pump(self) -> None:
         """Send what the mailbox holds until the connection ends."""
@@ -277,14 +256,25 @@ class Viewer:
             self._wake.clear()
             if self._phones is not None:
                 message, self._phones = self._phones, None
-                await self.socket.send_json(message)
+                await self.socket.send_text(encode(message))
             while self._events:
-                await self.socket.send_json(self._events.popleft())
+                await self.socket.send_text(self._events.popleft())
             while self._poses:
-                phone_id = next(iter(self._poses))
-                pose = self._poses.pop(phone_id)
-                text = self._texts.pop(phone_id, None)
-                await self.socket.send_text(text if text is not None else _encode(pose))
+                text = self._take_pose(next(iter(self._poses)))
+                if text is not None:
+                    await self.socket.send_text(text)
+
+
+def _merge_poses(texts: deque[str]) -> str:
+    """Waiting poses of one trial as one: the newest, with every path point and series value."""
+    poses = [orjson.loads(text) for text in texts]
+    newest = poses[-1]
+    path = [point for pose in poses for point in pose["path"]][-PATH_POINTS_LIMIT:]
+    series = {
+        key: [value for pose in poses for value in pose["series"][key]][-PATH_POINTS_LIMIT:]
+        for key in newest["series"]
+    }
+    return encode({**newest, "path": path, "series": series})
 
 
 def calibration_summary(
@@ -339,8 +329,11 @@ class Hub:
         access_key: str | None = None,
         phone_url: str = "",
         limits: LiveLimits | None = None,
+        tracking: Trackers | None = None,
     ) -> None:
         self.archive = archive
+        # Where trials' trackers run: worker processes (the server's) or this event loop.
+        self.tracking = tracking if tracking is not None else InProcess()
         self.default_tracker = default_tracker or trackers.default_name()
         if self.default_tracker not in trackers.names():
             raise ValueError(f"unknown tracker {self.default_tracker!r}")
@@ -412,8 +405,10 @@ class Hub:
         token = socket.query_params.get("token")
         key = socket.query_params.get("key")
         if key and not self.open_access and not self.key_valid(key):
-            await socket.send_json(
-                {"type": "error", "code": "bad_key", "message": "the access key is not valid"}
+            await socket.send_text(
+                encode(
+                    {"type": "error", "code": "bad_key", "message": "the access key is not valid"}
+                )
             )
             await socket.close(CLOSE_FORBIDDEN, "the access key is not valid")
             return
@@ -421,11 +416,14 @@ class Hub:
         viewer = Viewer(socket, session, sees_all=self.open_access or self.key_valid(key))
         self.viewers.add(viewer)
         self._audiences_changed()
-        await socket.send_json(self._viewer_welcome(viewer))
+        await socket.send_text(encode(self._viewer_welcome(viewer)))
         viewer.post_phones(self.phones_message(viewer))
         for phone in self.phones.values():
-            if phone.trial and phone.trial.last_pose and viewer.may_see(phone.phone_id):
-                viewer.post_pose({**phone.trial.last_pose, "path": [], "series": _empty_series()})
+            trial = phone.trial
+            if trial and trial.last_pose and viewer.may_see(phone.phone_id):
+                # Where the phone is now; its path so far comes with the trial's replay.
+                pose = {**orjson.loads(trial.last_pose), "path": [], "series": _empty_series()}
+                viewer.post_pose(phone.phone_id, trial.trial_id, encode(pose))
         pump = asyncio.create_task(viewer.pump())
         limit = RateLimit(self.limits.max_messages_per_s)
         try:
@@ -436,7 +434,7 @@ class Hub:
                         raise ProtocolError("rate_limited", "too many messages; slow down")
                     message = protocol.parse_viewer_message(text)
                 except ProtocolError as error:
-                    await socket.send_json(error.to_message())
+                    await socket.send_text(encode(error.to_message()))
                     continue
                 if isinstance(message, Watch):
                     viewer.watching = set(message.phone_ids)
@@ -464,12 +462,12 @@ class Hub:
     def _audiences_changed(self) -> None:
         self._audiences.clear()
 
-    def _to_viewers(self, phone: Phone, message: dict[str, Any], *, event: bool) -> None:
-        for viewer in self._audience(phone.phone_id):
-            if event:
-                viewer.post_event(message)
-            else:
-                viewer.post_pose(message)
+    def _post_events(self, phone: Phone, messages: list[dict[str, Any]]) -> None:
+        """Corrections and measurements to the phone's viewers, after the poses they revise."""
+        if messages:
+            for viewer in self._audience(phone.phone_id):
+                for message in messages:
+                    viewer.post_event(message)
 
     # -- phones ----------------------------------------------------------------------------
 
@@ -503,10 +501,10 @@ class Hub:
                         )
                     message, data = protocol.parse_phone_message_and_data(text)
                     if isinstance(message, Hello):
-                        phone = self._hello(message, socket, phone)
+                        phone = await self._hello(message, socket, phone)
                         stage = Stage.READY
                         paired = self._pair(message, phone)
-                        await socket.send_json(self._welcome(phone, paired=paired))
+                        await socket.send_text(encode(self._welcome(phone, paired=paired)))
                         self._announce()
                         if message.pair is not None and not paired:
                             pair_failures += 1
@@ -518,11 +516,11 @@ class Hub:
                     elif isinstance(message, Ping):
                         if phone is not None and phone.trial is not None:
                             await self._synced(phone.trial)  # a pong follows the acks before it
-                        await socket.send_json({"type": "pong", "id": message.id})
+                        await socket.send_text(encode({"type": "pong", "id": message.id}))
                     elif phone is None or stage is not Stage.READY:
                         raise ProtocolError("not_ready", "send hello first")
                     elif isinstance(message, TrialStart):
-                        await socket.send_json(self._start_trial(phone, message))
+                        await socket.send_text(encode(await self._start_trial(phone, message)))
                         self._announce()
                     elif isinstance(message, Batch):
                         await self._batch(phone, message, data["samples"])
@@ -534,7 +532,7 @@ class Hub:
                     errors_in_a_row = 0
                 except ProtocolError as error:
                     errors_in_a_row += 1
-                    await socket.send_json(error.to_message())
+                    await socket.send_text(encode(error.to_message()))
                     if error.code == "protocol_version":
                         await socket.close(CLOSE_PROTOCOL_VERSION, "unsupported protocol version")
                         return
@@ -563,7 +561,7 @@ class Hub:
     def _active_phones(self) -> int:
         return sum(1 for p in self.phones.values() if p.socket is not None or p.trial is not None)
 
-    def _hello(self, message: Hello, socket: WebSocket, current: Phone | None) -> Phone:
+    async def _hello(self, message: Hello, socket: WebSocket, current: Phone | None) -> Phone:
         phone = self.phones.get(message.device_id)
         joining = phone is None or (phone.socket is None and phone.trial is None)
         if joining and self._active_phones() >= self.limits.max_phones:
@@ -581,10 +579,10 @@ class Hub:
         phone.socket = socket
         phone.disconnected_at = None
         if phone.trial is None and message.trial_id is not None:
-            self._resume(phone, message.trial_id)
+            await self._resume(phone, message.trial_id)
         return phone
 
-    def _resume(self, phone: Phone, trial_id: str) -> None:
+    async def _resume(self, phone: Phone, trial_id: str) -> None:
         """After a server restart: continue the phone's interrupted trial where it stopped.
 
         The tracker is brought to the same state by replaying the stored samples, so the
@@ -603,16 +601,10 @@ class Hub:
         name = str(meta.get("tracker") or self.default_tracker)
         if name not in trackers.names():
             name = self.default_tracker
-        tracker = trackers.create(
-            name,
-            gain=None if calibration is None else calibration.gain,
-            bias=None if calibration is None else calibration.bias,
-        )
         truth = meta.get("truth")
         trial = Trial(
             writer=writer,
-            tracker=tracker,
-            tracker_name=name,
+            spec=_spec(trial_id, phone.phone_id, name, calibration, truth),
             kind=str(meta.get("kind") or "trial"),
             truth=truth if isinstance(truth, dict) else None,
             calibration_id=meta.get("calibration_id"),
@@ -623,18 +615,25 @@ class Hub:
             synced_samples=writer.samples,
             last_t=writer.last_t,
         )
-        samples = recording.samples
-        if len(samples):
-            try:
-                update = tracker.update(samples)
-            except Exception:
-                log.exception("tracker %s failed replaying %s", name, trial_id)
-                update = Update(poses=Poses.empty())
-            trial.times.append(samples.t)
-            trial.start_frame.poses(update.poses)
-            self._forward_update(phone, trial, update, poses_done=True)
         phone.trial = trial
+        await self._track(phone, trial, recording.samples if len(recording.samples) else None)
         log.info("trial %s resumed by %s at batch %d", trial_id, phone.phone_id, trial.next_seq)
+
+    async def _track(
+        self, phone: Phone, trial: Trial, stored: Samples | None, *, quiet: bool = False
+    ) -> None:
+        """Give a trial a tracker, brought to where the stored samples leave it (a replay:
+        its revisions go to viewers, unless ``quiet``, when they had them already)."""
+        self.tracking.open(trial.spec)
+        if stored is None:
+            return
+        try:
+            output = await self.tracking.update(trial.trial_id, stored)
+        except Exception:
+            log.exception("tracker %s failed replaying %s", trial.tracker_name, trial.trial_id)
+            return
+        if not quiet:
+            self._post_events(phone, output.events)
 
     def _stored_calibration(self, calibration_id: Any) -> AccelerometerCalibration | None:
         if not isinstance(calibration_id, str):
@@ -705,7 +704,7 @@ class Hub:
             ) from None
         return str(summary["calibration_id"]), model
 
-    def _start_trial(self, phone: Phone, message: TrialStart) -> dict[str, Any]:
+    async def _start_trial(self, phone: Phone, message: TrialStart) -> dict[str, Any]:
         name = message.tracker or self.default_tracker
         if name not in trackers.names():
             raise ProtocolError(
@@ -713,7 +712,7 @@ class Hub:
             )
         calibration_id, calibration = self._calibration_for(phone, message)
         if phone.trial is not None:
-            self._close_trial(phone, status="complete")
+            await self._close_trial(phone, status="complete")
         truth = message.truth.model_dump() if message.truth is not None else None
         try:
             writer = self.archive.create(
@@ -730,19 +729,14 @@ class Hub:
             )
         except ArchiveError as error:
             raise ProtocolError("storage", str(error)) from None
-        tracker = trackers.create(
-            name,
-            gain=None if calibration is None else calibration.gain,
-            bias=None if calibration is None else calibration.bias,
-        )
         phone.trial = Trial(
             writer=writer,
-            tracker=tracker,
-            tracker_name=name,
+            spec=_spec(writer.trial_id, phone.phone_id, name, calibration, truth),
             kind=message.kind,
             truth=truth,
             calibration_id=calibration_id,
         )
+        await self._track(phone, phone.trial, None)
         phone.sample_times.clear()
         log.info("trial %s started by %s (%s)", writer.trial_id, phone.phone_id, name)
         return {
@@ -768,36 +762,6 @@ class Hub:
         except ArchiveError as error:
             raise ProtocolError("storage", str(error)) from None
 
-    def _result(self, trial: Trial) -> dict[str, Any]:
-        """The finished trial as the phone shows it: distance, displacement, error."""
-        built = trial.builder.build()
-        poses = trial.start_frame.poses(built.poses) if len(built.poses) else built.poses
-        if len(poses):
-            steps = np.linalg.norm(np.diff(poses.position, axis=0), axis=1)
-            distance = float(np.sum(steps))
-            displacement = poses.position[-1] - poses.position[0]
-            duration = float(poses.t[-1] - poses.t[0])
-        else:
-            distance, displacement, duration = 0.0, np.zeros(3), 0.0
-        error: float | None = None
-        if trial.truth is not None:
-            moved = float(np.linalg.norm(displacement))
-            expected = (
-                trial.truth["distance_m"]
-                if trial.truth["kind"] == "distance"
-                else 2.0 * trial.truth["radius_m"]
-            )
-            error = abs(moved - expected)
-        return {
-            "tracker": trial.tracker_name,
-            "distance_m": round(distance, 5),
-            "displacement_m": _round_list(displacement, 5),
-            "duration_s": round(duration, 3),
-            "measurements": trial.measurements,
-            "truth": trial.truth,
-            "error_m": None if error is None else round(error, 5),
-        }
-
     def _fit_calibration(
         self, phone: Phone, trial: Trial
     ) -> tuple[dict[str, Any] | None, str | None]:
@@ -820,16 +784,33 @@ class Hub:
             return None, f"the calibration could not be stored: {error}"
         return summary, None
 
-    def _close_trial(self, phone: Phone, *, status: str) -> dict[str, Any]:
+    async def _final(self, phone: Phone, trial: Trial) -> Final:
+        """The tracker's last word on a trial; rebuilt from storage if its worker is gone."""
+        for attempt in range(2):
+            try:
+                return await self.tracking.finish(trial.trial_id)
+            except TrackingLost:
+                if attempt == 0:
+                    await self._track(phone, trial, self._stored(trial), quiet=True)
+            except Exception as error:  # a tracker bug must not lose the trial: it is stored
+                log.exception("tracker %s failed to finish %s", trial.tracker_name, trial.trial_id)
+                return _no_final(trial, f"{type(error).__name__}: {error}")
+        return _no_final(trial, "the tracker's worker stopped twice")
+
+    def _stored(self, trial: Trial) -> Samples | None:
+        try:
+            samples = self.archive.recording(trial.trial_id).samples
+        except ArchiveError as error:
+            log.error("trial %s cannot be read back: %s", trial.trial_id, error)
+            return None
+        return samples if len(samples) else None
+
+    async def _close_trial(self, phone: Phone, *, status: str) -> dict[str, Any]:
         trial = phone.trial
         assert trial is not None
         phone.trial = None
-        try:
-            final_update = trial.tracker.finish()
-        except Exception:  # a tracker bug must not lose the trial; the data is stored
-            log.exception("tracker %s failed to finish %s", trial.tracker_name, trial.trial_id)
-            final_update = Update(poses=Poses.empty())
-        self._forward_update(phone, trial, final_update)
+        final = await self._final(phone, trial)
+        self._post_events(phone, final.events)
         meta = trial.writer.meta
         first, last = meta.get("first_t"), meta.get("last_t")
         duration = (last - first) if first is not None and last is not None else 0.0
@@ -848,16 +829,15 @@ class Hub:
             fields["calibration_result_id"] = calibration and calibration["calibration_id"]
             fields["calibration_error"] = problem
         else:
-            result = self._result(trial)
-            stopped["result"] = result
-            fields["result"] = {k: v for k, v in result.items() if k != "measurements"}
-            fields["measurements"] = trial.measurements
+            stopped["result"] = final.result
+            fields["result"] = {k: v for k, v in final.result.items() if k != "measurements"}
+            fields["measurements"] = final.measurements
         try:
             trial.writer.close(
                 status=status,
                 duration_s=duration,
-                final_position_m=trial.last_pose["p"] if trial.last_pose else [0.0, 0.0, 0.0],
-                orientation_source=trial.tracker.orientation_source,
+                final_position_m=final.final_position,
+                orientation_source=final.orientation_source,
                 **fields,
             )
         except ArchiveError as error:
@@ -871,12 +851,12 @@ class Hub:
         await self._synced(phone.trial)  # the last acks before trial_stopped
         if phone.trial is None:
             raise ProtocolError("not_ready", "no trial is open")
-        await self._send_phone(phone, self._close_trial(phone, status="complete"))
+        await self._send_phone(phone, await self._close_trial(phone, status="complete"))
 
     async def _send_phone(self, phone: Phone, message: dict[str, Any]) -> None:
         if phone.socket is not None:
             with contextlib.suppress(Exception):
-                await phone.socket.send_json(message)
+                await phone.socket.send_text(encode(message))
 
     async def _batch(
         self, phone: Phone, batch: Batch, raw: list[dict[str, Any]] | None = None
@@ -898,8 +878,10 @@ class Hub:
         if batch.seq < trial.next_seq:
             # Already stored (a resend after a lost ack): acknowledge again, store nothing.
             if batch.seq <= trial.synced_seq:
-                await socket.send_json(
-                    {"type": "ack", "seq": trial.synced_seq, "samples": trial.synced_samples}
+                await socket.send_text(
+                    encode(
+                        {"type": "ack", "seq": trial.synced_seq, "samples": trial.synced_samples}
+                    )
                 )
             else:
                 self._sync_soon(phone, trial)  # its ack comes with the fsync under way
@@ -938,21 +920,38 @@ class Hub:
             # Viewers' phone lists carry sample counts and rates: refresh them now and then
             # (once a second for all phones, not once per phone).
             self._announce()
-        samples = samples_from_batch(batch)
+        # The batch is stored: whatever the tracker does now, nothing of it is lost.
         try:
-            update = trial.tracker.update(samples)
-        except Exception:  # a tracker bug must not lose the stream; the data is already stored
+            output = await self.tracking.update(
+                trial.trial_id, raw, seq=batch.seq, rate_hz=phone.rate_hz, received_ms=received
+            )
+        except TrackingLost:
+            # Its worker stopped: a new one replays what is stored (this batch included);
+            # this batch's pose is skipped, the next one's is sent.
+            if phone.trial is trial:
+                await self._track(phone, trial, self._stored(trial), quiet=True)
+            return
+        except Exception:
             log.exception("tracker %s failed on trial %s", trial.tracker_name, trial.trial_id)
             return
-        trial.times.append(samples.t)
-        pose = self._pose(phone, trial, batch.seq, samples, update.poses, received)
-        if pose is not None:
-            text = _encode(pose)  # once, for the phone and every viewer
-            await socket.send_text(text)
+        await self._broadcast(phone, trial, socket, output)
+
+    async def _broadcast(
+        self, phone: Phone, trial: Trial, socket: WebSocket, output: Output
+    ) -> None:
+        """A batch's pose to the phone and its viewers (the same text), then its revisions."""
+        if output.failed is not None:
+            log.error("tracker %s, trial %s: %s", trial.tracker_name, trial.trial_id, output.failed)
+        if output.pose is not None:
+            trial.last_pose = output.pose
             for viewer in self._audience(phone.phone_id):
-                viewer.post_pose(pose, text)
-        for message in self._forward_update(phone, trial, update, poses_done=True):
-            await socket.send_json(message)
+                viewer.post_pose(phone.phone_id, trial.trial_id, output.pose)
+        with contextlib.suppress(Exception):  # the phone may be gone: its viewers are not
+            if output.pose is not None:
+                await socket.send_text(output.pose)
+            for message in output.events:
+                await socket.send_text(encode(message))
+        self._post_events(phone, output.events)
 
     def _sync_soon(self, phone: Phone, trial: Trial) -> None:
         if trial.sync_task is None or trial.sync_task.done():
@@ -985,125 +984,9 @@ class Hub:
         while trial.sync_task is not None and not trial.sync_task.done():
             await asyncio.shield(trial.sync_task)
 
-    def _forward_update(
-        self, phone: Phone, trial: Trial, update: Update, *, poses_done: bool = False
-    ) -> list[dict[str, Any]]:
-        """Record an update; post its corrections and measurements to viewers; return them."""
-        if not poses_done and len(update.poses):  # finish() gives no poses; kept for safety
-            trial.times.append(update.poses.t)
-        trial.builder.add(update)
-        out: list[dict[str, Any]] = []
-        if not trial.start_frame.ready:
-            return out
-        times = trial.all_times() if (update.corrections or update.segments) else np.zeros(0)
-        for correction in update.corrections:
-            out.append(self._correction_message(phone, trial, correction, times))
-        for segment in update.segments:
-            message = self._measurement_message(phone, trial, segment, times)
-            trial.measurements.append({k: v for k, v in message.items() if k != "phone_id"})
-            out.append(message)
-        for message in out:
-            self._to_viewers(phone, message, event=True)
-        return out
-
-    def _correction_message(
-        self, phone: Phone, trial: Trial, correction: Correction, times: np.ndarray
-    ) -> dict[str, Any]:
-        stop = correction.start + correction.position.shape[0]
-        t = times[correction.start : stop]
-        position = trial.start_frame.position(correction.position)
-        return {
-            "type": "correction",
-            "phone_id": phone.phone_id,
-            "trial_id": trial.trial_id,
-            "tracker": trial.tracker_name,
-            "from_t": round(float(t[0]), 4) if len(t) else None,
-            "path": [
-                [round(float(ti), 4), *_round_list(p, 5)] for ti, p in zip(t, position, strict=True)
-            ],
-        }
-
-    def _measurement_message(
-        self, phone: Phone, trial: Trial, segment: Segment, times: np.ndarray
-    ) -> dict[str, Any]:
-        frame = trial.start_frame
-        displacement = frame.vector(segment.displacement)
-        distance = float(np.linalg.norm(displacement))
-        covariance = frame.covariance(segment.displacement_sigma)
-        if np.all(np.isfinite(covariance)):
-            direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
-            distance_sigma: float | None = float(
-                np.sqrt(max(float(direction @ covariance @ direction), 0.0))
-            )
-            axes_sigma: list[float] | None = _round_list(
-                np.sqrt(np.clip(np.diag(covariance), 0.0, None)), 5
-            )
-        else:
-            distance_sigma, axes_sigma = None, None
-        return {
-            "type": "measurement",
-            "phone_id": phone.phone_id,
-            "trial_id": trial.trial_id,
-            "index": len(trial.measurements),
-            "t_start": round(float(times[segment.start]), 4),
-            "t_end": round(float(times[segment.stop - 1]), 4),
-            "distance_m": round(distance, 5),
-            "distance_sigma_m": None if distance_sigma is None else round(distance_sigma, 5),
-            "displacement_m": _round_list(displacement, 5),
-            "displacement_sigma_m": axes_sigma,
-            "path_length_m": round(float(segment.path_length), 5),
-        }
-
-    def _pose(
-        self,
-        phone: Phone,
-        trial: Trial,
-        seq: int,
-        samples: Samples,
-        world: Poses,
-        received: float,
-    ) -> dict[str, Any] | None:
-        poses = trial.start_frame.poses(world)
-        if not len(poses):
-            return None
-        # Gravity-free acceleration in the start frame, for the plots (raw readings).
-        force = quat.rotate(poses.orientation, samples.accelerometer[: len(poses)])
-        force[:, 2] -= GRAVITY
-        n = len(poses)
-        gyroscope = np.round(samples.gyroscope[:n], 4).tolist()
-        if not np.all(np.isfinite(samples.gyroscope[:n])):
-            gyroscope = [[v if np.isfinite(v) else None for v in row] for row in gyroscope]
-        # Rounded with numpy and turned into lists at once: per value in Python it costs more
-        # than the tracker (a pose is encoded for the phone and for every viewer).
-        pose = {
-            "type": "pose",
-            "phone_id": phone.phone_id,
-            "trial_id": trial.trial_id,
-            "tracker": trial.tracker_name,
-            "seq": seq,
-            "t": float(poses.t[-1]),
-            "q": np.round(poses.orientation[-1], 6).tolist(),
-            "p": np.round(poses.position[-1], 5).tolist(),
-            "v": np.round(poses.velocity[-1], 5).tolist(),
-            "rest": bool(poses.rest[-1]),
-            "path": np.column_stack([np.round(poses.t, 4), np.round(poses.position, 5)]).tolist(),
-            "series": {
-                "t": np.round(poses.t, 4).tolist(),
-                "a": np.round(samples.accelerometer[:n], 4).tolist(),
-                "a_world": np.round(force, 4).tolist(),
-                "w": gyroscope,
-                "v": np.round(poses.velocity, 5).tolist(),
-                "rest": poses.rest.astype(bool).tolist(),
-            },
-            "rate_hz": round(phone.rate_hz, 2),
-            "server_ms": received,
-        }
-        trial.last_pose = pose
-        return pose
-
     # -- housekeeping ----------------------------------------------------------------------
 
-    def reap(self) -> None:
+    async def reap(self) -> None:
         """Close trials whose phone has been gone past the resume window; forget idle phones."""
         now = time.monotonic()
         changed = False
@@ -1114,9 +997,10 @@ class Hub:
                 continue
             if phone.trial is not None:
                 log.info("phone %s gone; closing trial %s", phone_id, phone.trial.trial_id)
-                self._close_trial(phone, status="complete")
-            del self.phones[phone_id]
-            changed = True
+                await self._close_trial(phone, status="complete")
+            if phone.socket is None and self.phones.get(phone_id) is phone:
+                del self.phones[phone_id]  # (unless it came back while its trial closed)
+                changed = True
         if changed:
             self._announce()
 
@@ -1124,20 +1008,53 @@ class Hub:
         while True:
             await asyncio.sleep(REAP_INTERVAL_S)
             try:
-                self.reap()
+                await self.reap()
             except Exception:
                 log.exception("reaper failed")
 
-    def close_all(self, *, status: str = "interrupted") -> None:
+    def start(self) -> None:
+        """On the running event loop, before serving: start the tracker workers."""
+        self.tracking.start()
+
+    async def close_all(self, *, status: str = "interrupted") -> None:
         """Server shutdown: close every open trial, keeping what was stored."""
-        for phone in self.phones.values():
+        for phone in list(self.phones.values()):
             if phone.trial is not None:
-                self._close_trial(phone, status=status)
+                await self._close_trial(phone, status=status)
         self._storage.shutdown(wait=True)
+        self.tracking.close()
 
 
-def _encode(message: dict[str, Any]) -> str:
-    return json.dumps(message, separators=(",", ":"))
+def _spec(
+    trial_id: str,
+    phone_id: str,
+    tracker_name: str,
+    calibration: AccelerometerCalibration | None,
+    truth: dict[str, Any] | None,
+) -> TrialSpec:
+    return TrialSpec(
+        trial_id=trial_id,
+        phone_id=phone_id,
+        tracker_name=tracker_name,
+        gain=None if calibration is None else calibration.gain.tolist(),
+        bias=None if calibration is None else calibration.bias.tolist(),
+        truth=truth,
+    )
+
+
+def _no_final(trial: Trial, problem: str) -> Final:
+    """A trial whose tracker could not finish: the result says nothing was tracked."""
+    result = {
+        "tracker": trial.tracker_name,
+        "distance_m": 0.0,
+        "displacement_m": [0.0, 0.0, 0.0],
+        "duration_s": 0.0,
+        "measurements": [],
+        "truth": trial.truth,
+        "error_m": None,
+    }
+    position = orjson.loads(trial.last_pose)["p"] if trial.last_pose else [0.0, 0.0, 0.0]
+    return Final([], result, [], "unknown", position, failed=problem)
 
 
 def _empty_series() -> dict[str, list[Any]]:

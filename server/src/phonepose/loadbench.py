@@ -50,6 +50,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
+
+from phonepose.runtime import settle_gc
 
 LOOPBACK = "127.0.0.1"
 BATCH_SAMPLES = 6  # samples per batch: 60 Hz in batches every 100 ms, as the phone page sends
@@ -59,12 +62,20 @@ SERVER_START_TIMEOUT_S = 30.0
 SETUP_TIMEOUT_S = 60.0  # s for every phone and viewer to connect, pair and start its trial
 DRAIN_TIMEOUT_S = 15.0  # s after the last batch for acks and trial_stopped to arrive
 WARM_UP_S = 1.0  # s of streaming left out of the latency figures (trackers settle, caches fill)
+STREAM_SETUP_S = 0.25  # s to simulate one stream (before the phones connect)
+STREAMS = 20  # simulated streams (seeds) the phones share: each phone starts its own way
 TRAJECTORIES = ("l_shape", "semicircle", "line_1m", "figure8_tilt", "line_30cm")
 JSON_KEYS = ("phones", "samples_per_s", "p50_ms", "p99_ms", "lost", "cpu_percent", "peak_rss_mb")
 
 
 def _now_ms() -> float:
     return time.time() * 1000.0
+
+
+def _wire(message: dict[str, Any]) -> str:
+    """A message as a phone page sends it: compact JSON (the load generator's CPU is the
+    server's machine's CPU too, so it encodes and decodes as cheaply as it can)."""
+    return orjson.dumps(message).decode()
 
 
 def free_port() -> int:
@@ -84,8 +95,10 @@ class Stream:
         from phonepose.core import simulate
 
         self.rows: list[dict[str, Any]] = []
+        self.starts: list[int] = []  # the row each trajectory (each begins at rest) starts at
         offset = 10.0  # s; a page's event time does not start at 0
         for k, name in enumerate(TRAJECTORIES):
+            self.starts.append(len(self.rows))
             samples = simulate.simulate(name, seed=seed * 10 + k).samples
             t = samples.t - samples.t[0] + offset
             for i in range(len(t)):
@@ -101,10 +114,12 @@ class Stream:
             offset = float(t[-1]) + 1.0 / 60.0
         self.period = offset - 10.0  # s of samples before the stream starts over
 
-    def batch(self, seq: int) -> list[dict[str, Any]]:
+    def batch(self, seq: int, start: int = 0) -> list[dict[str, Any]]:
+        """Batch ``seq`` of a phone that began at row ``start`` (a trajectory's first)."""
         out = []
         n = len(self.rows)
-        for index in range(seq * BATCH_SAMPLES, (seq + 1) * BATCH_SAMPLES):
+        first = start + seq * BATCH_SAMPLES
+        for index in range(first, first + BATCH_SAMPLES):
             cycle, i = divmod(index, n)
             row = self.rows[i]
             out.append({**row, "t": round(row["t"] + cycle * self.period, 6)} if cycle else row)
@@ -138,7 +153,7 @@ class PhoneRun:
 async def _receive_type(ws: Any, kind: str, timeout: float) -> dict[str, Any]:
     async def wait() -> dict[str, Any]:
         while True:
-            message: dict[str, Any] = json.loads(await ws.recv())
+            message: dict[str, Any] = orjson.loads(await ws.recv())
             if message.get("type") == kind:
                 return message
             if message.get("type") == "error":
@@ -158,7 +173,7 @@ async def _viewer_loop(ws: Any, run: PhoneRun, stop: asyncio.Event) -> None:
     with contextlib.suppress(Exception):
         async for text in ws:
             now = _now_ms()
-            message = json.loads(text)
+            message = orjson.loads(text)
             if message.get("type") != "pose" or message.get("phone_id") != run.phone_id:
                 continue
             run.viewer_poses += 1
@@ -175,7 +190,7 @@ async def _phone_loop(ws: Any, run: PhoneRun, stopped: asyncio.Event) -> None:
     try:
         async for text in ws:
             now = _now_ms()
-            message = json.loads(text)
+            message = orjson.loads(text)
             kind = message.get("type")
             if kind == "ack":
                 run.acked = max(run.acked, int(message["samples"]))
@@ -203,6 +218,7 @@ async def _one(
     base_url: str,
     key: str | None,
     stream: Stream,
+    trajectory: int,
     start_at: float,
     seconds: float,
     phase: float,
@@ -221,11 +237,11 @@ async def _one(
                 "label": f"bench {run.index}",
                 "pair": welcome["pair_code"],
             }
-            await phone.send(json.dumps(hello))
+            await phone.send(_wire(hello))
             await _receive_type(phone, "welcome", SETUP_TIMEOUT_S)
-            await viewer.send(json.dumps({"type": "watch", "phone_ids": [run.phone_id]}))
+            await viewer.send(_wire({"type": "watch", "phone_ids": [run.phone_id]}))
             start = {"type": "trial_start", "name": f"bench load {run.index}", "kind": "trial"}
-            await phone.send(json.dumps(start))
+            await phone.send(_wire(start))
             run.trial_id = (await _receive_type(phone, "trial_started", SETUP_TIMEOUT_S))[
                 "trial_id"
             ]
@@ -242,9 +258,9 @@ async def _one(
             seq = 0
             tick = begin
             while tick < end and not stopped.is_set():
-                samples = stream.batch(seq)
+                samples = stream.batch(seq, stream.starts[trajectory])
                 run.send_ms[seq] = _now_ms()
-                await phone.send(json.dumps({"type": "batch", "seq": seq, "samples": samples}))
+                await phone.send(_wire({"type": "batch", "seq": seq, "samples": samples}))
                 run.sent += len(samples)
                 run.batches_sent += 1
                 seq += 1
@@ -254,7 +270,7 @@ async def _one(
             while run.acked_seq < seq - 1 and loop.time() < deadline and not stopped.is_set():
                 await asyncio.sleep(0.05)
             if not stopped.is_set():
-                await phone.send(json.dumps({"type": "trial_stop"}))
+                await phone.send(_wire({"type": "trial_stop"}))
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stopped.wait(), DRAIN_TIMEOUT_S)
             stop_viewer.set()
@@ -266,9 +282,23 @@ async def _one(
 
 
 async def _drive(
-    indices: list[int], base_url: str, key: str | None, seconds: float, start_at: float, n: int
+    indices: list[int],
+    base_url: str,
+    key: str | None,
+    seconds: float,
+    start_at: float,
+    n: int,
+    lockstep: bool = False,
 ) -> list[PhoneRun]:
-    streams = [Stream(seed) for seed in range(3)]
+    # Phones move independently, as people do: each has its own simulated stream (one of
+    # STREAMS seeds) and begins at its own trajectory of it. Phones in lockstep (the same
+    # motion within the same 100 ms) would all end a move, and so all have it smoothed, at
+    # once: `lockstep` runs that harder case.
+    count = 1 if lockstep else STREAMS
+    streams = {seed: Stream(seed) for seed in sorted({i % count for i in indices})}
+    # The load generator times what it receives: its own collector's pauses are not the
+    # server's latency.
+    settle_gc()
     runs = [PhoneRun(index=i, phone_id=f"bench-{i:04d}") for i in indices]
     readies = [asyncio.Event() for _ in runs]
     tasks = [
@@ -277,7 +307,8 @@ async def _drive(
                 run,
                 base_url,
                 key,
-                streams[run.index % len(streams)],
+                streams[run.index % count],
+                0 if lockstep else (run.index // count) % len(TRAJECTORIES),
                 start_at,
                 seconds,
                 BATCH_INTERVAL_S * run.index / n,
@@ -297,7 +328,15 @@ def _worker(job: dict[str, Any]) -> dict[str, Any]:
     """One load-generating process: drives its share of phones; returns raw figures."""
     cpu0 = time.process_time()
     runs = asyncio.run(
-        _drive(job["indices"], job["url"], job["key"], job["seconds"], job["start_at"], job["n"])
+        _drive(
+            job["indices"],
+            job["url"],
+            job["key"],
+            job["seconds"],
+            job["start_at"],
+            job["n"],
+            job["lockstep"],
+        )
     )
     return {
         "runs": [_run_to_json(run) for run in runs],
@@ -407,19 +446,47 @@ def stop_server(server: ServerProcess) -> None:
         server.process.wait()
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process (s), from /proc/<pid>/stat."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    ticks = int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15 of stat)
-    return ticks / os.sysconf("SC_CLK_TCK")
+def _tree(pid: int) -> list[int]:
+    """A process and its descendants (the server and its tracker workers), from /proc."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        current = todo.pop()
+        out.append(current)
+        todo.extend(children.get(current, []))
+    return out
+
+
+def cpu_seconds(pid: int, *, descendants: bool = True) -> float:
+    """User + system CPU time of a process and its descendants (s), from /proc/<pid>/stat."""
+    total = 0
+    for member in _tree(pid) if descendants else [pid]:
+        try:
+            fields = Path(f"/proc/{member}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # ended meanwhile
+        total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15 of stat)
+    return total / os.sysconf("SC_CLK_TCK")
 
 
 def peak_rss_mb(pid: int) -> float:
-    """Peak resident memory (MiB) of a process, VmHWM from /proc/<pid>/status."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")
+    """Peak resident memory (MiB) of a process and its descendants, summed: VmHWM from
+    /proc/<pid>/status."""
+    total = 0.0
+    for member in _tree(pid):
+        with contextlib.suppress(OSError):
+            for line in Path(f"/proc/{member}/status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    total += int(line.split()[1]) / 1024.0
+    return total if total else float("nan")
 
 
 # -- the run -------------------------------------------------------------------------------
@@ -439,8 +506,14 @@ def run(
     workers: int | None = None,
     server_args: list[str] | None = None,
     profile: Path | None = None,
+    lockstep: bool = False,
+    tracker_workers: int | None = None,
 ) -> dict[str, Any]:
-    """Start a server, drive ``phones`` phones and viewers for ``seconds``; the figures."""
+    """Start a server, drive ``phones`` phones and viewers for ``seconds``; the figures.
+
+    ``lockstep``: every phone streams the same motion, within the same 100 ms (the worst
+    case: every phone's move ends, and is smoothed, at once). ``tracker_workers``: the
+    server's setting (default: its own default)."""
     if phones < 1 or seconds <= 0:
         raise ValueError("need at least one phone and a positive duration")
     count = workers or max(1, math.ceil(phones / PHONES_PER_WORKER))
@@ -449,9 +522,13 @@ def run(
         # The server has an access key, as any server on a LAN has; viewers give it only when
         # asked to (--key), otherwise each sees just the phone paired with it.
         server_key = key or secrets.token_urlsafe(24)
-        server = start_server(Path(folder), phones, server_key, server_args or [], profile)
+        extra = list(server_args or [])
+        if tracker_workers is not None:
+            extra += ["--tracker-workers", str(tracker_workers)]
+        server = start_server(Path(folder), phones, server_key, extra, profile)
         try:
-            setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03)
+            streams = 1 if lockstep else min(STREAMS, phones)
+            setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03 + STREAM_SETUP_S * streams)
             start_at = time.time() + setup_s + (1.5 if count > 1 else 0.0)
             jobs = [
                 {
@@ -461,6 +538,7 @@ def run(
                     "seconds": seconds,
                     "start_at": start_at,
                     "n": phones,
+                    "lockstep": lockstep,
                 }
                 for share in shares
             ]
@@ -470,13 +548,16 @@ def run(
                 await asyncio.sleep(max(0.0, start_at - time.time()))
                 cpu_before.append(cpu_seconds(server.pid))
                 cpu_before.append(time.monotonic())
+                cpu_before.append(cpu_seconds(server.pid, descendants=False))
 
             if count == 1:
 
                 async def alone() -> list[dict[str, Any]]:
                     cpu0 = time.process_time()
                     sampler = asyncio.create_task(sample_cpu())
-                    runs = await _drive(shares[0], server.url, key, seconds, start_at, phones)
+                    runs = await _drive(
+                        shares[0], server.url, key, seconds, start_at, phones, lockstep
+                    )
                     await sampler
                     return [
                         {
@@ -494,23 +575,29 @@ def run(
                     results = pending.get(timeout=seconds + SETUP_TIMEOUT_S + 4 * DRAIN_TIMEOUT_S)
             streaming_end = time.monotonic()
             cpu_after = cpu_seconds(server.pid)
+            main_after = cpu_seconds(server.pid, descendants=False)
             peak = peak_rss_mb(server.pid)
             runs = [r for result in results for r in result["runs"]]
             archived = _archived(server.url, server_key, runs)
         finally:
             stop_server(server)
-        wall = max(streaming_end - cpu_before[1], 1e-9) if len(cpu_before) == 2 else float("nan")
-        server_cpu = (cpu_after - cpu_before[0]) / wall * 100 if len(cpu_before) == 2 else None
+        wall = max(streaming_end - cpu_before[1], 1e-9) if len(cpu_before) == 3 else float("nan")
+        server_cpu = (cpu_after - cpu_before[0]) / wall * 100 if len(cpu_before) == 3 else None
         client_cpu = sum(r["cpu_s"] for r in results) / wall * 100
         result = _figures(
             phones, seconds, runs, archived, server_cpu, client_cpu, peak, count, wall, start_at
         )
-        if len(cpu_before) == 2 and result["archived"]:
+        if len(cpu_before) == 3 and result["archived"]:
             # The server's CPU time per stored batch: what capacity comes from, and what
             # other work on a shared machine does not change much (latency it does).
             per_batch = (cpu_after - cpu_before[0]) / (result["archived"] / BATCH_SAMPLES)
             result["server_cpu_ms_per_batch"] = round(per_batch * 1000.0, 3)
+            # The server's own process (networking, validation, archive) apart from its
+            # tracker workers.
+            result["main_cpu_percent"] = round((main_after - cpu_before[2]) / wall * 100, 1)
         result["load_average"] = round(os.getloadavg()[0], 2)
+        result["lockstep"] = lockstep
+        result["tracker_workers"] = tracker_workers
         return result
 
 
@@ -597,7 +684,8 @@ def _text(result: dict[str, Any]) -> str:
             f"phone send → viewer  p99 {result['end_to_end_p99_ms']} ms",
             f"lost samples         {result['lost']} (sent {result['sent']}, acked "
             f"{result['acked']}, archived {result['archived']})",
-            f"server CPU           {result['cpu_percent']} % of one core, peak RSS "
+            f"server CPU           {result['cpu_percent']} % of one core (its own process "
+            f"{result.get('main_cpu_percent')} %, the rest its tracker workers), peak RSS "
             f"{result['peak_rss_mb']} MiB",
             f"load generator CPU   {result['client_cpu_percent']} % of one core in "
             f"{result['client_processes']} process(es); {result['cores']} cores",
@@ -619,6 +707,8 @@ def main(args: argparse.Namespace) -> int:
         args.seconds,
         key=getattr(args, "key", None),
         profile=Path(profile).resolve() if profile else None,
+        lockstep=bool(getattr(args, "lockstep", False)),
+        tracker_workers=getattr(args, "tracker_workers", None),
     )
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2, allow_nan=False) + "\n")

@@ -23,6 +23,7 @@ import json
 import math
 from typing import Annotated, Any, Literal
 
+import orjson
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
 PROTOCOL_VERSION = 1
@@ -237,11 +238,11 @@ def _describe(error: ValidationError) -> str:
 
 def _decode(text: str | bytes, types: tuple[str, ...]) -> dict[str, Any]:
     try:
-        data = json.loads(text)
-    except (ValueError, UnicodeDecodeError):
-        raise ProtocolError("bad_json", "the message is not valid JSON") from None
-    except RecursionError:  # thousands of nested brackets: no message of ours looks like that
-        raise ProtocolError("bad_json", "the message is nested too deeply") from None
+        # orjson first (several times faster); what it refuses, the standard parser reads again
+        # so odd input gets the same answer either way (NaN literals, huge integers, ...).
+        data = orjson.loads(text)
+    except orjson.JSONDecodeError:
+        data = _decode_slowly(text)
     if not isinstance(data, dict):
         raise ProtocolError("bad_message", "a message must be a JSON object")
     kind = data.get("type")
@@ -252,6 +253,15 @@ def _decode(text: str | bytes, types: tuple[str, ...]) -> dict[str, Any]:
             seq=_seq_of(data),
         )
     return data
+
+
+def _decode_slowly(text: str | bytes) -> Any:
+    try:
+        return json.loads(text)
+    except (ValueError, UnicodeDecodeError):
+        raise ProtocolError("bad_json", "the message is not valid JSON") from None
+    except RecursionError:  # thousands of nested brackets: no message of ours looks like that
+        raise ProtocolError("bad_json", "the message is nested too deeply") from None
 
 
 def _seq_of(data: dict[str, Any]) -> int | None:

@@ -88,6 +88,14 @@ class Settings(BaseModel):
         description="s a disconnected phone's open trial waits for the phone to come back and "
         "resume it before the trial is closed (Wi-Fi drops, a phone put to sleep)",
     )
+    tracker_workers: int | None = Field(
+        None,
+        ge=0,
+        le=64,
+        description="processes that run the trackers, so they use the cores the server's "
+        "networking does not; 0: in the server's own process; default: one per core beyond "
+        "the first",
+    )
     max_upload_bytes: int = Field(
         64 * MIB, ge=1024, description="bytes, the largest HTTP request body (a CSV import)"
     )

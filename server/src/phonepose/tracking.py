@@ -1,0 +1,673 @@
+"""A trial's tracker and the messages it makes, in the server's process or in worker processes.
+
+:class:`TrialTracking` holds everything a live trial computes from its samples: the tracker,
+the start frame, the trajectory as corrected so far, and the tape measure's measurements. It
+turns each batch into the ``pose`` message (already encoded: the phone and every viewer get
+the same bytes), the ``correction`` and ``measurement`` messages the tracker's revisions
+call for, and at the end the trial's result.
+
+Where it runs is the job of a :class:`Trackers` engine:
+
+- :class:`InProcess` runs every trial on the event loop (tests, one-core machines);
+- :class:`WorkerPool` spreads trials over worker processes, so the trackers use the other
+  cores while the server's own process does the networking and the archive. A trial stays on
+  one worker; its batches reach it in order over a pipe. A worker that dies fails the calls
+  under way with :class:`TrackingLost`, and the hub rebuilds those trials on a fresh worker
+  from what the archive holds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import multiprocessing
+import os
+import pickle
+import socket
+import struct
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+import orjson
+
+from phonepose.core import quaternion as quat
+from phonepose.core import trackers
+from phonepose.core.calibration import GRAVITY
+from phonepose.core.samples import Samples
+from phonepose.core.trackers.base import (
+    Correction,
+    Poses,
+    Segment,
+    StartFrame,
+    TrajectoryBuilder,
+    Update,
+)
+from phonepose.runtime import settle_gc
+
+log = logging.getLogger("phonepose.tracking")
+
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
+
+
+def encode(message: dict[str, Any]) -> str:
+    """Compact JSON of a message (numpy arrays allowed; NaN and infinities become null)."""
+    return orjson.dumps(message, option=_NUMPY).decode()
+
+
+def samples_from_rows(rows: list[dict[str, Any]]) -> Samples:
+    """Validated wire samples (as the phone sent them) → arrays, NaN where a field is absent."""
+    nan3 = [np.nan] * 3
+    nan4 = [np.nan] * 4
+    return Samples.create(
+        t=np.array([row["t"] for row in rows], dtype=np.float64),
+        accelerometer=np.array([row["a"] for row in rows], dtype=np.float64),
+        gyroscope=np.array([row.get("w") or nan3 for row in rows], dtype=np.float64),
+        os_orientation=np.array([row.get("q") or nan4 for row in rows], dtype=np.float64),
+        linear_acceleration=np.array([row.get("la") or nan3 for row in rows], dtype=np.float64),
+    )
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What it takes to make a trial's tracker (plain data: it crosses to a worker)."""
+
+    trial_id: str
+    phone_id: str
+    tracker_name: str
+    gain: list[list[float]] | None = None
+    bias: list[float] | None = None
+    truth: dict[str, Any] | None = None
+
+
+@dataclass
+class Output:
+    """What one batch gave: the encoded pose (None before the first pose), the pose's position
+    and the corrections and measurements to send after it, in order."""
+
+    pose: str | None = None
+    position: list[float] | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    failed: str | None = None  # the tracker raised: the batch is stored, its pose is not sent
+
+
+@dataclass
+class Final:
+    """A trial's end: the last revisions, the result the phone shows, what the archive keeps."""
+
+    events: list[dict[str, Any]]
+    result: dict[str, Any]
+    measurements: list[dict[str, Any]]
+    orientation_source: str
+    final_position: list[float]
+    failed: str | None = None
+
+
+class TrialTracking:
+    """One live trial's tracker and the messages it makes."""
+
+    def __init__(self, spec: TrialSpec) -> None:
+        self.spec = spec
+        self.tracker = trackers.create(
+            spec.tracker_name,
+            gain=None if spec.gain is None else np.asarray(spec.gain, dtype=np.float64),
+            bias=None if spec.bias is None else np.asarray(spec.bias, dtype=np.float64),
+        )
+        self.start_frame = StartFrame()
+        self.builder = TrajectoryBuilder()
+        self.times: list[np.ndarray] = []  # sample times of every batch
+        self.measurements: list[dict[str, Any]] = []
+        self.position: list[float] | None = None  # of the last pose sent
+
+    def all_times(self) -> np.ndarray:
+        if len(self.times) > 1:
+            self.times = [np.concatenate(self.times)]
+        return self.times[0] if self.times else np.zeros(0)
+
+    def update(
+        self,
+        samples: Samples,
+        *,
+        seq: int | None = None,
+        rate_hz: float = 0.0,
+        received_ms: float = 0.0,
+    ) -> Output:
+        """Track a batch; ``seq`` None replays stored samples (no pose, only the revisions)."""
+        try:
+            update = self.tracker.update(samples)
+        except Exception as error:  # a tracker bug must not lose the stream: the data is stored
+            log.exception("tracker %s failed on trial %s", self.spec.tracker_name, self.trial_id)
+            return Output(failed=f"{type(error).__name__}: {error}")
+        self.times.append(samples.t)
+        out = Output()
+        poses = self.start_frame.poses(update.poses)
+        if seq is not None and len(poses):
+            out.pose = self._pose(seq, samples, poses, rate_hz, received_ms)
+        elif len(poses):
+            self.position = poses.position[-1].tolist()
+        out.events = self._revisions(update)
+        return out
+
+    def finish(self) -> Final:
+        failed = None
+        try:
+            update = self.tracker.finish()
+        except Exception as error:  # a tracker bug must not lose the trial: the data is stored
+            log.exception("tracker %s failed to finish %s", self.spec.tracker_name, self.trial_id)
+            update, failed = Update(poses=Poses.empty()), f"{type(error).__name__}: {error}"
+        if len(update.poses):  # finish() gives no poses; kept for safety
+            self.times.append(update.poses.t)
+            self.start_frame.poses(update.poses)
+        events = self._revisions(update)
+        return Final(
+            events=events,
+            result=self._result(),
+            measurements=self.measurements,
+            orientation_source=self.tracker.orientation_source,
+            final_position=self.position or [0.0, 0.0, 0.0],
+            failed=failed,
+        )
+
+    @property
+    def trial_id(self) -> str:
+        return self.spec.trial_id
+
+    # -- messages ---------------------------------------------------------------------------
+
+    def _revisions(self, update: Update) -> list[dict[str, Any]]:
+        self.builder.add(update)
+        if not self.start_frame.ready or not (update.corrections or update.segments):
+            return []
+        times = self.all_times()
+        out = [self._correction(c, times) for c in update.corrections]
+        for segment in update.segments:
+            message = self._measurement(segment, times)
+            self.measurements.append({k: v for k, v in message.items() if k != "phone_id"})
+            out.append(message)
+        return out
+
+    def _pose(
+        self, seq: int, samples: Samples, poses: Poses, rate_hz: float, received_ms: float
+    ) -> str:
+        n = len(poses)
+        # Gravity-free acceleration in the start frame, for the plots (raw readings).
+        force = quat.rotate(poses.orientation, samples.accelerometer[:n])
+        force[:, 2] -= GRAVITY
+        position = np.round(poses.position, 5)
+        t = np.round(poses.t, 4)
+        self.position = position[-1].tolist()
+        # Rounded by numpy and encoded straight from the arrays: per value in Python it would
+        # cost more than the tracker (non-finite gyro readings become null).
+        return encode(
+            {
+                "type": "pose",
+                "phone_id": self.spec.phone_id,
+                "trial_id": self.trial_id,
+                "tracker": self.spec.tracker_name,
+                "seq": seq,
+                "t": float(poses.t[-1]),
+                "q": np.round(poses.orientation[-1], 6),
+                "p": position[-1],
+                "v": np.round(poses.velocity[-1], 5),
+                "rest": bool(poses.rest[-1]),
+                "path": np.column_stack([t, position]),
+                "series": {
+                    "t": t,
+                    "a": np.round(samples.accelerometer[:n], 4),
+                    "a_world": np.round(force, 4),
+                    "w": np.round(samples.gyroscope[:n], 4),
+                    "v": np.round(poses.velocity, 5),
+                    "rest": poses.rest.astype(bool),
+                },
+                "rate_hz": round(rate_hz, 2),
+                "server_ms": received_ms,
+            }
+        )
+
+    def _correction(self, correction: Correction, times: np.ndarray) -> dict[str, Any]:
+        stop = correction.start + correction.position.shape[0]
+        t = times[correction.start : stop]
+        position = self.start_frame.position(correction.position)
+        return {
+            "type": "correction",
+            "phone_id": self.spec.phone_id,
+            "trial_id": self.trial_id,
+            "tracker": self.spec.tracker_name,
+            "from_t": round(float(t[0]), 4) if len(t) else None,
+            "path": np.column_stack([np.round(t, 4), np.round(position[: len(t)], 5)]).tolist(),
+        }
+
+    def _measurement(self, segment: Segment, times: np.ndarray) -> dict[str, Any]:
+        frame = self.start_frame
+        displacement = frame.vector(segment.displacement)
+        distance = float(np.linalg.norm(displacement))
+        covariance = frame.covariance(segment.displacement_sigma)
+        if np.all(np.isfinite(covariance)):
+            direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
+            distance_sigma: float | None = float(
+                np.sqrt(max(float(direction @ covariance @ direction), 0.0))
+            )
+            axes_sigma: list[float] | None = _round_list(
+                np.sqrt(np.clip(np.diag(covariance), 0.0, None)), 5
+            )
+        else:
+            distance_sigma, axes_sigma = None, None
+        return {
+            "type": "measurement",
+            "phone_id": self.spec.phone_id,
+            "trial_id": self.trial_id,
+            "index": len(self.measurements),
+            "t_start": round(float(times[segment.start]), 4),
+            "t_end": round(float(times[segment.stop - 1]), 4),
+            "distance_m": round(distance, 5),
+            "distance_sigma_m": None if distance_sigma is None else round(distance_sigma, 5),
+            "displacement_m": _round_list(displacement, 5),
+            "displacement_sigma_m": axes_sigma,
+            "path_length_m": round(float(segment.path_length), 5),
+        }
+
+    def _result(self) -> dict[str, Any]:
+        """The finished trial as the phone shows it: distance, displacement, error."""
+        built = self.builder.build()
+        poses = self.start_frame.poses(built.poses) if len(built.poses) else built.poses
+        if len(poses):
+            steps = np.linalg.norm(np.diff(poses.position, axis=0), axis=1)
+            distance = float(np.sum(steps))
+            displacement = poses.position[-1] - poses.position[0]
+            duration = float(poses.t[-1] - poses.t[0])
+        else:
+            distance, displacement, duration = 0.0, np.zeros(3), 0.0
+        truth = self.spec.truth
+        error: float | None = None
+        if truth is not None:
+            moved = float(np.linalg.norm(displacement))
+            expected = truth["distance_m"] if truth["kind"] == "distance" else 2 * truth["radius_m"]
+            error = abs(moved - expected)
+        return {
+            "tracker": self.spec.tracker_name,
+            "distance_m": round(distance, 5),
+            "displacement_m": _round_list(displacement, 5),
+            "duration_s": round(duration, 3),
+            "measurements": self.measurements,
+            "truth": truth,
+            "error_m": None if error is None else round(error, 5),
+        }
+
+
+def _round_list(values: Any, digits: int) -> list[float]:
+    return [round(float(v), digits) for v in values]
+
+
+# -- engines ---------------------------------------------------------------------------------
+
+
+class TrackingLost(Exception):
+    """The worker holding a trial's tracker is gone; the trial must be rebuilt from storage."""
+
+
+class Trackers(ABC):
+    """Where live trials' trackers run. Calls for one trial are answered in the order made."""
+
+    @abstractmethod
+    def open(self, spec: TrialSpec) -> None:
+        """Make a trial's tracker (its first update may follow at once)."""
+
+    @abstractmethod
+    async def update(
+        self,
+        trial_id: str,
+        rows: list[dict[str, Any]] | Samples,
+        *,
+        seq: int | None = None,
+        rate_hz: float = 0.0,
+        received_ms: float = 0.0,
+    ) -> Output:
+        """Track a batch (wire rows) or stored samples (``seq`` None: a replay, no pose)."""
+
+    @abstractmethod
+    async def finish(self, trial_id: str) -> Final:
+        """End a trial: its last revisions and result; the tracker is then dropped."""
+
+    def start(self) -> None:  # noqa: B027 - engines without processes have nothing to start
+        """Start workers, if any (called on the running event loop)."""
+
+    def close(self) -> None:  # noqa: B027 - engines without processes have nothing to stop
+        """Stop workers, if any."""
+
+    @property
+    def workers(self) -> int:
+        return 0
+
+
+def _samples(rows: list[dict[str, Any]] | Samples) -> Samples:
+    return rows if isinstance(rows, Samples) else samples_from_rows(rows)
+
+
+class InProcess(Trackers):
+    """Every trial's tracker on the event loop."""
+
+    def __init__(self) -> None:
+        self._trials: dict[str, TrialTracking] = {}
+
+    def open(self, spec: TrialSpec) -> None:
+        self._trials[spec.trial_id] = TrialTracking(spec)
+
+    async def update(
+        self,
+        trial_id: str,
+        rows: list[dict[str, Any]] | Samples,
+        *,
+        seq: int | None = None,
+        rate_hz: float = 0.0,
+        received_ms: float = 0.0,
+    ) -> Output:
+        tracking = self._trials[trial_id]
+        return tracking.update(_samples(rows), seq=seq, rate_hz=rate_hz, received_ms=received_ms)
+
+    async def finish(self, trial_id: str) -> Final:
+        return self._trials.pop(trial_id).finish()
+
+
+# The worker side: one loop per process, answering requests in the order they come.
+_OPEN, _UPDATE, _FINISH = "open", "update", "finish"
+
+
+def _serve(connection: Connection) -> None:
+    """A worker process: trials by id; requests (id, op, trial_id, args) → (id, ok, value).
+
+    Every request that has arrived is answered before the answers go back, together: under
+    load, one write and one wake-up of the server carry many batches' poses.
+    """
+    channel = socket.socket(fileno=os.dup(connection.fileno()))
+    connection.close()
+    channel.setblocking(True)
+    settle_gc()
+    trials: dict[str, TrialTracking] = {}
+    received = bytearray()
+    with contextlib.suppress(KeyboardInterrupt, OSError):  # Ctrl-C reaches the process group
+        while chunk := channel.recv(1 << 20):
+            received += chunk
+            answers = bytearray()
+            for request in _frames(received):
+                if request is None:
+                    channel.sendall(answers)
+                    return
+                answer = _answer(trials, request)
+                if answer is not None:
+                    answers += _frame(answer)
+            if answers:
+                channel.sendall(answers)
+
+
+def _answer(trials: dict[str, TrialTracking], request: Any) -> Any:
+    number, op, trial_id, args = request
+    try:
+        value: Any
+        if op == _OPEN:
+            trials[trial_id] = TrialTracking(args)
+            return None  # no answer: the next call on this trial tells if it failed
+        if op == _UPDATE:
+            rows, seq, rate_hz, received_ms = args
+            value = trials[trial_id].update(
+                _samples(rows), seq=seq, rate_hz=rate_hz, received_ms=received_ms
+            )
+        elif op == _FINISH:
+            value = trials.pop(trial_id).finish()
+        else:
+            raise ValueError(f"unknown request {op!r}")
+        return (number, True, value)
+    except Exception as error:
+        return (number, False, f"{type(error).__name__}: {error}")
+
+
+_HEADER = struct.Struct("!I")  # a frame: its length, then that many bytes of pickle
+
+
+def _frame(value: Any) -> bytes:
+    payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    return _HEADER.pack(len(payload)) + payload
+
+
+def _frames(buffer: bytearray) -> Iterator[Any]:
+    """The complete frames at the start of ``buffer``, unpickled, removed from it as read."""
+    while len(buffer) >= _HEADER.size:
+        (length,) = _HEADER.unpack_from(buffer)
+        end = _HEADER.size + length
+        if len(buffer) < end:
+            return
+        value = pickle.loads(buffer[_HEADER.size : end])
+        del buffer[:end]
+        yield value
+
+
+class _Worker:
+    """The server's end of one worker: pickled frames over a socket pair, both ways without
+    blocking the event loop (a frame that does not fit the socket's buffer waits in ours)."""
+
+    def __init__(self, index: int) -> None:
+        context = multiprocessing.get_context("spawn")  # no fork of a threaded event loop
+        ours, theirs = socket.socketpair()
+        child = Connection(os.dup(theirs.fileno()))
+        theirs.close()
+        self.process = context.Process(
+            target=_serve, args=(child,), name=f"phonepose-tracker-{index}", daemon=True
+        )
+        self.process.start()
+        child.close()
+        ours.setblocking(False)
+        self._socket = ours
+        self._received = bytearray()
+        self._unsent = bytearray()
+        self._flush_soon = False  # a flush is scheduled
+        self._writing = False  # waiting for the socket to take the rest
+        self.trials: set[str] = set()
+        self.pending: dict[int, asyncio.Future[Any]] = {}
+        self.alive = True
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(ours.fileno(), self._readable)
+
+    def call(self, op: str, number: int, trial_id: str, args: Any) -> asyncio.Future[Any] | None:
+        if not self.alive:
+            raise TrackingLost(f"the tracker worker of trial {trial_id} is gone")
+        future: asyncio.Future[Any] | None = None
+        if op != _OPEN:
+            future = self.pending[number] = self._loop.create_future()
+        self._unsent += _frame((number, op, trial_id, args))
+        if not self._flush_soon and not self._writing:
+            # Sent once the handlers that are ready have run: many batches, one write.
+            self._flush_soon = True
+            self._loop.call_soon(self._flush)
+        return future
+
+    def _flush(self) -> None:
+        self._flush_soon = False
+        if self._writing or not self._unsent or not self.alive:
+            return
+        try:
+            sent = self._socket.send(self._unsent)
+        except BlockingIOError:
+            sent = 0
+        except OSError:
+            self._lost()
+            return
+        del self._unsent[:sent]
+        if self._unsent:  # the socket's buffer is full: the rest when it drains
+            self._writing = True
+            self._loop.add_writer(self._socket.fileno(), self._writable)
+
+    def _writable(self) -> None:
+        try:
+            sent = self._socket.send(self._unsent)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._lost()
+            return
+        del self._unsent[:sent]
+        if not self._unsent:
+            self._writing = False
+            self._loop.remove_writer(self._socket.fileno())
+
+    def _readable(self) -> None:
+        try:
+            chunk = self._socket.recv(1 << 20)
+        except BlockingIOError:
+            return
+        except OSError:
+            chunk = b""
+        if not chunk:
+            self._lost()
+            return
+        self._received += chunk
+        for number, ok, value in _frames(self._received):
+            future = self.pending.pop(number, None)
+            if future is None or future.done():
+                continue
+            if ok:
+                future.set_result(value)
+            else:
+                future.set_exception(RuntimeError(value))
+
+    def _lost(self) -> None:
+        if not self.alive:
+            return
+        self.alive = False
+        self._detach()
+        log.error(
+            "tracker worker %s stopped (exit code %s); its %d trials are rebuilt from storage",
+            self.process.name,
+            self.process.exitcode,
+            len(self.trials),
+        )
+        for future in self.pending.values():
+            if not future.done():
+                future.set_exception(TrackingLost("the tracker worker stopped"))
+        self.pending.clear()
+
+    def _detach(self) -> None:
+        with contextlib.suppress(Exception):
+            self._loop.remove_reader(self._socket.fileno())
+        with contextlib.suppress(Exception):
+            self._loop.remove_writer(self._socket.fileno())
+
+    def stop(self) -> None:
+        if self.alive:
+            self._detach()
+            with contextlib.suppress(Exception):
+                self._socket.setblocking(True)
+                self._socket.settimeout(2.0)
+                self._socket.sendall(bytes(self._unsent))
+                self._socket.sendall(_frame(None))
+        self.alive = False
+        self.process.join(2.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(2.0)
+        self._socket.close()
+
+
+class WorkerPool(Trackers):
+    """Trials spread over worker processes (the fewest trials first); one trial, one worker."""
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise ValueError("a worker pool needs at least one worker")
+        self._size = workers
+        self._workers: list[_Worker] = []
+        self._of: dict[str, _Worker] = {}
+        self._numbers = itertools.count()
+        self._started = 0
+
+    @property
+    def workers(self) -> int:
+        return self._size
+
+    def start(self) -> None:
+        while len(self._workers) < self._size:
+            self._workers.append(_Worker(self._started))
+            self._started += 1
+
+    def _replace_dead(self) -> None:
+        dead = [w for w in self._workers if not w.alive]
+        for worker in dead:
+            self._workers.remove(worker)
+            with contextlib.suppress(Exception):
+                worker.stop()
+        if dead:
+            self.start()
+
+    def open(self, spec: TrialSpec) -> None:
+        self._replace_dead()
+        if not self._workers:
+            self.start()
+        worker = min(self._workers, key=lambda w: len(w.trials))
+        worker.trials.add(spec.trial_id)
+        self._of[spec.trial_id] = worker
+        worker.call(_OPEN, next(self._numbers), spec.trial_id, spec)
+
+    def _worker(self, trial_id: str) -> _Worker:
+        worker = self._of.get(trial_id)
+        if worker is None:
+            raise TrackingLost(f"trial {trial_id} has no tracker")
+        if not worker.alive:
+            self._forget(trial_id)
+            raise TrackingLost(f"the tracker worker of trial {trial_id} is gone")
+        return worker
+
+    def _forget(self, trial_id: str) -> None:
+        worker = self._of.pop(trial_id, None)
+        if worker is not None:
+            worker.trials.discard(trial_id)
+
+    async def update(
+        self,
+        trial_id: str,
+        rows: list[dict[str, Any]] | Samples,
+        *,
+        seq: int | None = None,
+        rate_hz: float = 0.0,
+        received_ms: float = 0.0,
+    ) -> Output:
+        worker = self._worker(trial_id)
+        future = worker.call(
+            _UPDATE, next(self._numbers), trial_id, (rows, seq, rate_hz, received_ms)
+        )
+        assert future is not None
+        try:
+            output: Output = await future
+        except TrackingLost:
+            self._forget(trial_id)
+            raise
+        return output
+
+    async def finish(self, trial_id: str) -> Final:
+        worker = self._worker(trial_id)
+        future = worker.call(_FINISH, next(self._numbers), trial_id, None)
+        assert future is not None
+        try:
+            final: Final = await future
+        finally:
+            self._forget(trial_id)
+        return final
+
+    def close(self) -> None:
+        for worker in self._workers:
+            worker.stop()
+        self._workers.clear()
+        self._of.clear()
+
+
+def default_workers() -> int:
+    """One tracker worker per core beyond the one the server's own process uses (0 on one core:
+    the trackers then run in the server's process)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(0, (cores or 1) - 1)
+
+
+def make(workers: int) -> Trackers:
+    return WorkerPool(workers) if workers > 0 else InProcess()
