@@ -9,7 +9,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import Depends, FastAPI, Request, WebSocket
+from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
@@ -60,6 +60,7 @@ def _limits(settings: Settings) -> LiveLimits:
         phone_timeout_s=settings.phone_timeout_s,
         resume_window_s=settings.resume_window_s,
         max_batch_samples=settings.max_batch_samples,
+        commit_interval_s=settings.commit_interval_s,
     )
 
 
@@ -121,6 +122,16 @@ def create_app(settings: Settings, *, ca_certificate: Path | None = None) -> Fas
                 {"name": n, "description": trackers.description(n)} for n in trackers.names()
             ],
         }
+
+    @app.get("/api/live/latency")
+    def live_latency(
+        hub: HubDependency, access: security.AccessDependency, since_ms: float = 0.0
+    ) -> dict[str, Any]:
+        """How long batches took from arrival to the pose written to their phone's connection
+        (ms; the batches since ``since_ms``, server clock, of the last 200 000)."""
+        if not access.everything:
+            raise HTTPException(status_code=403, detail="needs the access key (?key=)")
+        return hub.latency(since_ms)
 
     @app.get("/api/phones")
     def list_phones(hub: HubDependency, access: security.AccessDependency) -> dict[str, Any]:

@@ -81,6 +81,7 @@ def serve(settings: Settings) -> int:
 
     from phonepose.app import create_app
     from phonepose.netinfo import lan_addresses, terminal_qr
+    from phonepose.runtime import run as run_on_fast_loop
     from phonepose.runtime import settle_gc
     from phonepose.security import exposure_warning, prepare_access, redact_secrets
     from phonepose.tls import ensure_certificate
@@ -173,19 +174,8 @@ def serve(settings: Settings) -> int:
         settle_gc()  # the app is built: keep the collector out of the live path
         await asyncio.gather(*(server.serve() for server in servers))
 
-    with asyncio.Runner(loop_factory=_loop_factory()) as runner:
-        runner.run(main())
+    run_on_fast_loop(main())
     return 0
-
-
-def _loop_factory() -> Any:
-    """uvloop's event loop when installed (a dependency: WebSocket I/O costs about half as much
-    CPU on it as on asyncio's own loop), else asyncio's."""
-    try:
-        import uvloop
-    except ImportError:
-        return None
-    return uvloop.new_event_loop
 
 
 # -- small commands ------------------------------------------------------------------------

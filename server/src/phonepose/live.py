@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import enum
 import logging
+import math
 import secrets
 import time
 from collections import deque
@@ -63,6 +64,7 @@ ANNOUNCE_INTERVAL_MS = 1000.0  # ms between refreshes of the viewers' phone list
 RATE_WINDOW = 2.0  # s of sample times over which the sample rate is measured
 PATH_POINTS_LIMIT = 4000  # path points kept in a slow viewer's mailbox before old ones go
 POSES_WAITING_LIMIT = 700  # poses (of ~6 points) kept for a slow viewer before old ones go
+LATENCY_KEPT = 200_000  # batches whose arrival → broadcast time the hub keeps (a few minutes)
 EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer before old ones go
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
 MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
@@ -92,6 +94,9 @@ class LiveLimits:
     phone_timeout_s: float = 20.0  # s without any message before a phone's socket is closed
     resume_window_s: float = 300.0  # s a disconnected phone's trial waits to be resumed
     max_batch_samples: int = protocol.MAX_SAMPLES_PER_BATCH  # samples in one batch
+    # s a phone's fsyncs are at least apart: the batches between are covered by one fsync and
+    # acknowledged together (a ping or a trial_stop does not wait for it).
+    commit_interval_s: float = 0.2
 
 
 def _now_ms() -> float:
@@ -144,6 +149,9 @@ class Trial:
     synced_seq: int = -1  # the last batch fsynced and acknowledged
     synced_samples: int = 0  # samples stored up to it
     sync_task: asyncio.Task[None] | None = None
+    synced_at: float = -math.inf  # event-loop time the last fsync began
+    gathering: asyncio.Future[None] | None = None  # set while batches gather for one fsync
+    hurry: int = 0  # waiters (a ping, a stop) that want the acks now
 
     @property
     def trial_id(self) -> str:
@@ -346,6 +354,9 @@ class Hub:
         self._audiences: dict[str, list[Viewer]] = {}  # phone → viewers it goes to (a cache)
         self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
         self.announced_ms = 0.0  # server clock of the last phones message
+        # (arrival, ms from a batch's arrival to its pose's broadcast) of recent batches: what
+        # `phonepose bench load` reads at /api/live/latency.
+        self.broadcasts: deque[tuple[float, float]] = deque(maxlen=LATENCY_KEPT)
 
     # -- access ----------------------------------------------------------------------------
 
@@ -934,10 +945,10 @@ class Hub:
         except Exception:
             log.exception("tracker %s failed on trial %s", trial.tracker_name, trial.trial_id)
             return
-        await self._broadcast(phone, trial, socket, output)
+        await self._broadcast(phone, trial, socket, output, received)
 
     async def _broadcast(
-        self, phone: Phone, trial: Trial, socket: WebSocket, output: Output
+        self, phone: Phone, trial: Trial, socket: WebSocket, output: Output, received: float
     ) -> None:
         """A batch's pose to the phone and its viewers (the same text), then its revisions."""
         if output.failed is not None:
@@ -948,7 +959,8 @@ class Hub:
                 viewer.post_pose(phone.phone_id, trial.trial_id, output.pose)
         with contextlib.suppress(Exception):  # the phone may be gone: its viewers are not
             if output.pose is not None:
-                await socket.send_text(output.pose)
+                await socket.send_text(output.pose)  # written to the phone's connection
+                self.broadcasts.append((received, _now_ms() - received))
             for message in output.events:
                 await socket.send_text(encode(message))
         self._post_events(phone, output.events)
@@ -967,6 +979,11 @@ class Hub:
         """
         loop = asyncio.get_running_loop()
         while trial.synced_seq < trial.next_seq - 1 and not trial.writer.closed:
+            wait = trial.synced_at + self.limits.commit_interval_s - loop.time()
+            if wait > 0 and not trial.hurry:
+                await _gather(trial, wait)
+                continue  # (the trial may have closed meanwhile)
+            trial.synced_at = loop.time()
             target, samples = trial.next_seq - 1, trial.samples
             try:
                 await loop.run_in_executor(self._storage, trial.writer.sync)
@@ -981,8 +998,14 @@ class Hub:
 
     async def _synced(self, trial: Trial) -> None:
         """Wait until every written batch of the trial is fsynced and acknowledged."""
-        while trial.sync_task is not None and not trial.sync_task.done():
-            await asyncio.shield(trial.sync_task)
+        trial.hurry += 1
+        try:
+            while trial.sync_task is not None and not trial.sync_task.done():
+                if trial.gathering is not None and not trial.gathering.done():
+                    trial.gathering.set_result(None)  # no more gathering: fsync now
+                await asyncio.shield(trial.sync_task)
+        finally:
+            trial.hurry -= 1
 
     # -- housekeeping ----------------------------------------------------------------------
 
@@ -1012,6 +1035,19 @@ class Hub:
             except Exception:
                 log.exception("reaper failed")
 
+    def latency(self, since_ms: float = 0.0) -> dict[str, Any]:
+        """Arrival → broadcast of the batches that arrived since ``since_ms`` (server clock)."""
+        values = [ms for arrived, ms in self.broadcasts if arrived >= since_ms]
+        figures: dict[str, Any] = {"batches": len(values), "tracker_workers": 0}
+        figures["tracker_workers"] = self.tracking.workers
+        if values:
+            ordered = sorted(values)
+            for q in (50, 90, 99, 99.9):
+                index = min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))
+                figures[f"p{q:g}_ms"] = round(ordered[index], 3)
+            figures["max_ms"] = round(ordered[-1], 3)
+        return figures
+
     def start(self) -> None:
         """On the running event loop, before serving: start the tracker workers."""
         self.tracking.start()
@@ -1023,6 +1059,23 @@ class Hub:
                 await self._close_trial(phone, status=status)
         self._storage.shutdown(wait=True)
         self.tracking.close()
+
+
+async def _gather(trial: Trial, seconds: float) -> None:
+    """Let batches gather for one fsync, unless someone waits for the acks."""
+    loop = asyncio.get_running_loop()
+    trial.gathering = waiter = loop.create_future()
+    timer = loop.call_later(seconds, _settle, waiter)
+    try:
+        await waiter
+    finally:
+        timer.cancel()
+        trial.gathering = None
+
+
+def _settle(waiter: asyncio.Future[None]) -> None:
+    if not waiter.done():
+        waiter.set_result(None)
 
 
 def _spec(

@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from phonepose.runtime import run as fast_loop
 from phonepose.runtime import settle_gc
 
 LOOPBACK = "127.0.0.1"
@@ -289,7 +290,9 @@ async def _drive(
     start_at: float,
     n: int,
     lockstep: bool = False,
-) -> list[PhoneRun]:
+) -> tuple[list[PhoneRun], float]:
+    """The phones' runs, and this process's CPU time (s) when streaming began (what came
+    before, simulating the streams and connecting, is not load)."""
     # Phones move independently, as people do: each has its own simulated stream (one of
     # STREAMS seeds) and begins at its own trajectory of it. Phones in lockstep (the same
     # motion within the same 100 ms) would all end a move, and so all have it smoothed, at
@@ -317,17 +320,24 @@ async def _drive(
         )
         for run, ready in zip(runs, readies, strict=True)
     ]
+    marks: list[float] = []
+
+    async def mark() -> None:
+        await asyncio.sleep(max(0.0, start_at - time.time()))
+        marks.append(time.process_time())
+
+    marker = asyncio.create_task(mark())
     results = await asyncio.gather(*tasks, return_exceptions=True)
+    await marker
     for run, result in zip(runs, results, strict=True):
         if isinstance(result, BaseException):
             run.errors[f"client: {type(result).__name__}: {result}"[:120]] += 1
-    return runs
+    return runs, marks[0] if marks else time.process_time()
 
 
 def _worker(job: dict[str, Any]) -> dict[str, Any]:
     """One load-generating process: drives its share of phones; returns raw figures."""
-    cpu0 = time.process_time()
-    runs = asyncio.run(
+    runs, cpu0 = fast_loop(
         _drive(
             job["indices"],
             job["url"],
@@ -553,9 +563,8 @@ def run(
             if count == 1:
 
                 async def alone() -> list[dict[str, Any]]:
-                    cpu0 = time.process_time()
                     sampler = asyncio.create_task(sample_cpu())
-                    runs = await _drive(
+                    runs, cpu0 = await _drive(
                         shares[0], server.url, key, seconds, start_at, phones, lockstep
                     )
                     await sampler
@@ -566,7 +575,7 @@ def run(
                         }
                     ]
 
-                results = asyncio.run(alone())
+                results = fast_loop(alone())
             else:
                 context = multiprocessing.get_context("spawn")
                 with context.Pool(count) as pool:
@@ -579,6 +588,11 @@ def run(
             peak = peak_rss_mb(server.pid)
             runs = [r for result in results for r in result["runs"]]
             archived = _archived(server.url, server_key, runs)
+            since = (start_at + WARM_UP_S) * 1000.0
+            try:
+                measured = _get_json(f"{server.url}/api/live/latency?since_ms={since}", server_key)
+            except (OSError, ValueError):
+                measured = {}
         finally:
             stop_server(server)
         wall = max(streaming_end - cpu_before[1], 1e-9) if len(cpu_before) == 3 else float("nan")
@@ -596,6 +610,12 @@ def run(
             # tracker workers.
             result["main_cpu_percent"] = round((main_after - cpu_before[2]) / wall * 100, 1)
         result["load_average"] = round(os.getloadavg()[0], 2)
+        # Arrival → broadcast as the server itself timed it (the pose written to the phone's
+        # connection): the client's figures above add its own scheduling and reading.
+        result["server_broadcast_p50_ms"] = measured.get("p50_ms")
+        result["server_broadcast_p99_ms"] = measured.get("p99_ms")
+        result["server_broadcast_max_ms"] = measured.get("max_ms")
+        result["tracker_workers_used"] = measured.get("tracker_workers")
         result["lockstep"] = lockstep
         result["tracker_workers"] = tracker_workers
         return result
@@ -682,6 +702,9 @@ def _text(result: dict[str, Any]) -> str:
             f"arrival → broadcast  p50 {result['broadcast_p50_ms']} ms, "
             f"p99 {result['broadcast_p99_ms']} ms",
             f"phone send → viewer  p99 {result['end_to_end_p99_ms']} ms",
+            f"arrival → broadcast  p50 {result.get('server_broadcast_p50_ms')} ms, p99 "
+            f"{result.get('server_broadcast_p99_ms')} ms, as the server timed it "
+            f"({result.get('tracker_workers_used')} tracker workers)",
             f"lost samples         {result['lost']} (sent {result['sent']}, acked "
             f"{result['acked']}, archived {result['archived']})",
             f"server CPU           {result['cpu_percent']} % of one core (its own process "

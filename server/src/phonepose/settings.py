@@ -88,6 +88,14 @@ class Settings(BaseModel):
         description="s a disconnected phone's open trial waits for the phone to come back and "
         "resume it before the trial is closed (Wi-Fi drops, a phone put to sleep)",
     )
+    commit_interval_s: float = Field(
+        0.2,
+        ge=0.0,
+        le=5.0,
+        description="s a phone's fsyncs are at least apart; the batches between share one and "
+        "are acknowledged together (acks come only after the fsync; a phone keeps what is not "
+        "acknowledged)",
+    )
     tracker_workers: int | None = Field(
         None,
         ge=0,

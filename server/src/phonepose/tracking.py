@@ -375,33 +375,31 @@ class InProcess(Trackers):
 
 # The worker side: one loop per process, answering requests in the order they come.
 _OPEN, _UPDATE, _FINISH = "open", "update", "finish"
+WORKER_NICENESS = 5  # how much lower a worker's CPU priority is than the server process's
 
 
 def _serve(connection: Connection) -> None:
-    """A worker process: trials by id; requests (id, op, trial_id, args) → (id, ok, value).
-
-    Every request that has arrived is answered before the answers go back, together: under
-    load, one write and one wake-up of the server carry many batches' poses.
-    """
+    """A worker process: trials by id; requests (id, op, trial_id, args) → (id, ok, value),
+    each answered as soon as it is done (the server sends its requests many to a write)."""
     channel = socket.socket(fileno=os.dup(connection.fileno()))
     connection.close()
     channel.setblocking(True)
     settle_gc()
+    with contextlib.suppress(OSError):
+        # The server's own process moves every phone's messages: when both want a core, it
+        # goes first, and the trackers take what is left.
+        os.nice(WORKER_NICENESS)
     trials: dict[str, TrialTracking] = {}
     received = bytearray()
     with contextlib.suppress(KeyboardInterrupt, OSError):  # Ctrl-C reaches the process group
         while chunk := channel.recv(1 << 20):
             received += chunk
-            answers = bytearray()
             for request in _frames(received):
                 if request is None:
-                    channel.sendall(answers)
                     return
                 answer = _answer(trials, request)
-                if answer is not None:
-                    answers += _frame(answer)
-            if answers:
-                channel.sendall(answers)
+                if answer is not None:  # at once: a pose does not wait for the next batch's
+                    channel.sendall(_frame(answer))
 
 
 def _answer(trials: dict[str, TrialTracking], request: Any) -> Any:
@@ -663,10 +661,13 @@ class WorkerPool(Trackers):
 
 
 def default_workers() -> int:
-    """One tracker worker per core beyond the one the server's own process uses (0 on one core:
-    the trackers then run in the server's process)."""
+    """One tracker worker per core beyond the one the server's own process uses, and at least
+    two on two cores (a move's end is smoothed in one long step: with two workers, the other
+    phones' batches need not wait behind it); 0 on one core (the trackers then run in the
+    server's process)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(0, (cores or 1) - 1)
+    cores = cores or 1
+    return 0 if cores < 2 else max(2, cores - 1)
 
 
 def make(workers: int) -> Trackers:
