@@ -76,6 +76,7 @@ def _stream(
                 pool = hub.tracking
                 assert isinstance(pool, WorkerPool)
                 for worker in pool._workers:  # a worker that crashes (the OOM killer, a bug)
+                    assert worker.process.pid is not None
                     os.kill(worker.process.pid, signal.SIGKILL)
                     worker.process.join(10)
             phone.send_json(batch)
