@@ -167,6 +167,10 @@ class StartFrame:
     def __init__(self) -> None:
         self._rotation: Array | None = None
         self._origin: Array | None = None
+        # The rotation as matrices, fixed once: a live batch of a few poses costs one matrix
+        # product each instead of the quaternion functions' many small array operations.
+        self._matrix = np.eye(3)  # v_start = R v_world
+        self._left = np.eye(4)  # q_start = L q_world (the Hamilton product rotation ⊗ q)
 
     @property
     def ready(self) -> bool:
@@ -175,23 +179,28 @@ class StartFrame:
     def fix(self, first_orientation: Array, first_position: Array) -> None:
         self._rotation = start_frame_rotation(first_orientation)
         self._origin = np.asarray(first_position, dtype=np.float64).copy()
+        self._matrix = quat.to_matrix(self._rotation)
+        w, x, y, z = self._rotation
+        self._left = np.array(
+            [[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]], dtype=np.float64
+        )
 
     def orientation(self, orientation_world: Array) -> Array:
         assert self._rotation is not None
-        return quat.canonical(quat.multiply(self._rotation, orientation_world))
+        return quat.canonical(np.asarray(orientation_world, dtype=np.float64) @ self._left.T)
 
     def position(self, position_world: Array) -> Array:
         assert self._rotation is not None and self._origin is not None
-        return quat.rotate(self._rotation, np.asarray(position_world) - self._origin)
+        return (np.asarray(position_world, dtype=np.float64) - self._origin) @ self._matrix.T
 
     def vector(self, vector_world: Array) -> Array:
         """A free vector (velocity, displacement): rotated, not shifted."""
         assert self._rotation is not None
-        return quat.rotate(self._rotation, vector_world)
+        return np.asarray(vector_world, dtype=np.float64) @ self._matrix.T
 
     def covariance(self, covariance_world: Array) -> Array:
         assert self._rotation is not None
-        r = quat.to_matrix(self._rotation)
+        r = self._matrix
         return r @ covariance_world @ r.T
 
     def poses(self, poses: Poses) -> Poses:
