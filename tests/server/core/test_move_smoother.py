@@ -1,18 +1,20 @@
-"""The error-state move smoother's pieces: exact on ideal data, and its closed forms."""
+"""The error-state move smoother's pieces: exact on ideal data, its closed forms, and what
+its hand model buys on a hand-held move."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from phonepose import bench
 from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
+from phonepose.core import trackers
 from phonepose.core.move_smoother import (
     SmootherSettings,
-    _mean_integral_min,
-    _mean_min,
     chain,
-    rounding_bias_sigma,
     smooth_move,
+    sway_covariance,
+    walk_covariances,
 )
 from phonepose.core.rest import _rolling_max
 
@@ -29,24 +31,31 @@ def test_chain_is_the_running_product() -> None:
 
 def test_closed_forms_match_brute_force() -> None:
     rng = np.random.default_rng(4)
-    a = rng.uniform(0, 5, 40)
-    b = np.sort(rng.uniform(0, 5, 25))
-    np.testing.assert_allclose(_mean_min(a, b), np.minimum(a[:, None], b).mean(axis=1))
-    aa, bb = a[:, None], b[None, :]
-    brute = np.where(bb <= aa, bb * aa - 0.5 * bb * bb, 0.5 * aa * aa).mean(axis=1)
-    np.testing.assert_allclose(_mean_integral_min(a, b), brute)
+    a = np.sort(rng.uniform(0, 3, 7))
+    b = np.sort(rng.uniform(0, 3, 5))
+
+    # E[W(s)W(u)] = min(s, u): X(a) = ∫₀ᵃ W, so the covariances are integrals of min.
+    def min_integral(a_value: float, upper: float) -> float:  # ∫₀^upper min(a, u) du
+        u = np.linspace(0.0, upper, 2001)
+        return float(np.trapezoid(np.minimum(a_value, u), u))
+
+    xx, wx = walk_covariances(a, b)
+    for i, ai in enumerate(a):
+        for j, bj in enumerate(b):
+            assert abs(wx[i, j] - min_integral(ai, bj)) < 1e-6
+            u = np.linspace(0.0, ai, 401)
+            inner = np.array([min_integral(v, bj) for v in u])
+            assert abs(xx[i, j] - float(np.trapezoid(inner, u))) < 1e-4
+    # The sway's covariance: the mean of cos(2πfτ) over a flat band of f.
+    lags = np.array([0.0, 0.1, 0.37, 1.2, -0.8])
+    f = np.linspace(0.2, 1.0, 20001)
+    brute = np.array([np.trapezoid(np.cos(2 * np.pi * f * x), f) / 0.8 for x in lags])
+    np.testing.assert_allclose(sway_covariance(lags, 2.0, (0.2, 1.0)), 4.0 * brute, atol=1e-6)
     values = rng.normal(size=300)
     t = np.cumsum(rng.uniform(0.01, 0.03, 300))
     starts = np.searchsorted(t, t - 0.4, side="right")
     expected = np.array([values[s : k + 1].max() for k, s in enumerate(starts)])
     np.testing.assert_array_equal(_rolling_max(values, starts), expected)
-
-
-def test_rounding_bias_vanishes_with_dither() -> None:
-    small, large = rounding_bias_sigma(np.array([0.0, 0.05]), 0.1)
-    assert 0.02 < small < 0.03  # undithered: the first harmonic of a sawtooth, /√2
-    assert large < 0.002
-    assert rounding_bias_sigma(np.array([0.0]), 0.0)[0] == 0.0
 
 
 def test_ideal_move_is_reproduced_and_its_sigma_is_small() -> None:
@@ -71,3 +80,40 @@ def test_ideal_move_is_reproduced_and_its_sigma_is_small() -> None:
     assert np.all(sigma < 0.1)
     tilt = quat.tilt_angle_between(move.orientation, truth.orientation)
     assert float(np.max(tilt)) < np.radians(0.2)
+
+
+def test_a_velocity_error_gained_in_a_rest_is_pinned_out() -> None:
+    """A phone held still whose readings drift in the last second before the move (what the
+    integrated rounding does): the rest's pinned positions tell that error from a bias."""
+    t = np.arange(0.0, 6.0, 1 / 60)
+    start_window = int(np.searchsorted(t, 2.5))
+    end_start = int(np.searchsorted(t, 4.0))
+    accelerometer = np.zeros((t.shape[0], 3))
+    accelerometer[:, 0] = 0.3 * sim.minimum_jerk(t, 2.5, 1.5)[2]
+    accelerometer[:, 2] = sim.STANDARD_GRAVITY
+    accelerometer[(t > 1.5) & (t < 2.5), 1] += 0.005  # 5 mm/s gained, never lost
+    move = smooth_move(
+        t,
+        np.zeros((t.shape[0], 3)),
+        accelerometer,
+        quat.IDENTITY,
+        start_window,
+        end_start,
+        SmootherSettings(rounding_step=0.0),
+    )
+    # Integrated, the drift moves the phone ~12 mm sideways by the end window; the rests'
+    # mean velocity and acceleration alone leave 2.2 mm of it.
+    np.testing.assert_allclose(move.displacement, [0.3, 0.0, 0.0], atol=1.5e-3)
+
+
+def test_hand_held_30cm_moves_land_within_the_target() -> None:
+    """The hand's sway in the rests is modelled, not averaged: the default tracker's median
+    30 cm endpoint error on browser-grade hand-held trials (seeds 0–29) stays under 1.15 cm
+    (without the rest model, ~1.3 cm; the requirement is 1.2 cm)."""
+    combination = [(trackers.default_name(), "six-face")]
+    errors = [
+        case.endpoint_error_m
+        for seed in range(30)
+        for case in bench.run_seed(seed, ["line_30cm"], combination)
+    ]
+    assert float(np.median(errors)) < 0.0115

@@ -2,34 +2,43 @@
 
 This is the fixed-interval (Rauch–Tung–Striebel) smoother of an error-state Kalman filter whose
 states are constant over the move (attitude error at the start, initial velocity, accelerometer
-bias and gain, gyroscope bias and 3 × 3 gyroscope matrix error) plus a velocity random walk.
-With constant parameters the smoother has a closed form: every error is a linear function of
-the parameters, so the posterior mean of the whole error trajectory given the rests'
-observations is one small Gaussian conditioning, evaluated for all samples at once (vectorised;
-no per-sample matrix loop).
+bias and gain, gyroscope bias and 3 × 3 gyroscope matrix error) plus a velocity random walk and
+the hand's sway in each rest. With constant parameters the smoother has a closed form: every
+error is a linear function of the parameters and of the two Gaussian processes, so the
+posterior mean of the whole error trajectory given the rests' observations is one small
+Gaussian conditioning, evaluated for all samples at once (vectorised; no per-sample loop).
 
 The span given covers a start window (the last seconds of the rest before the move), the move,
 and an end window (the first seconds of the rest after it). Over the whole span the attitude is
 propagated from the raw gyroscope, less a rest estimate of its bias, at the real sample times,
-and the calibrated accelerometer is turned into the world frame with it. Then, in the world
-frame (z up), with ε the attitude error (estimated R̂ = (I − [ε×]) R):
+and the calibrated accelerometer is turned into the world frame with it, then integrated twice
+(from zero velocity and position at the span's first sample). In the world frame (z up), with ε
+the attitude error (estimated R̂ = (I − [ε×]) R):
 
     ε(t)   = ε₀ − ∫ R̂ (δb_g + E ω) dt            gyro bias residual δb_g, matrix error E
     δa(t)  = f̂(t) × ε(t) + R̂ (δb_a + diag(f_b) δk)  gravity and acceleration leaking through
                                                      the attitude error; accelerometer residuals
-    v̂(t)   = v_true(t) − v₀ + ∫ (δa + n) dt          n white: noise, rounding (density q)
+    p̂(t)   = p_true(t) − p_true(0) − v₀ t + ∫∫ δa + X(t)
 
-Gyro errors over a turn make a tilt that changes during the move, following the rotation
-(the semicircle's 180° turn), which a constant-tilt model cannot remove; here it is the
-∫ R̂ E ω term, and the end rest's gravity direction observes it.
+where X = ∫ W and W is a velocity random walk (white acceleration error of density q: sensor
+noise, and the browser's rounding, step/√12 per sample).
 
-Observations (window means, so that hand sway averages out):
-- the mean world acceleration over each window is zero (a rest), up to the hand's sway and the
-  browser's rounding bias, whose size follows from the samples' spread (a quantiser dithered by
-  noise of σ leaves a bias of about (Δ/π)·exp(−2π²σ²/Δ²));
-- the mean velocity over each window is zero, up to the hand's sway.
+Observations: in a rest the phone is held, not still. Its true position is the rest's position
+P plus the hand's sway S(t), a zero-mean stationary process (a few mm) whose spectrum is flat
+over ``sway_band`` and empty outside it: over the seconds of a window the position stays put,
+whatever the accelerometer's integral says. So at pins every ``pin_spacing`` s of each window,
 
-Units: s, m, m/s, m/s², rad, rad/s. Every prior is a setting with its unit.
+    p̂(t_k) − mean_j p̂(t_j) = [S + p-error](t_k) − mean_j [S + p-error](t_j)
+
+(the unknown P drops out). A velocity error drifts the integral away from the rest, a bias or a
+tilt bends it, and the hand's sway cannot do either over seconds: this pins the velocity over
+the whole rest, not only at its edges, and separates the slow random-walk error (integrated
+rounding, above all) from the sway. The move's displacement is the posterior difference of the
+two rest positions, P_end − P_start (the sway at the edge samples is averaged out), reached
+along the smoothed path; its covariance is that of the displacement between the move's two
+edge samples (the sway there included).
+
+Units: s, m, m/s, m/s², rad, rad/s, Hz. Every prior is a setting with its unit.
 """
 
 from __future__ import annotations
@@ -55,11 +64,11 @@ class SmootherSettings:
     accelerometer_gain_sigma: float = 0.003  # –, residual gain error after calibration
     gyroscope_bias_sigma: float = 0.003  # rad/s, residual after the rests' estimate (hand sway)
     gyroscope_matrix_sigma: float = 0.006  # –, gyro scale and cross-axis error per entry
-    noise_density: float = 0.0045  # m/s²/√Hz, white acceleration error: noise (0.0015–0.003)
-    # and undithered rounding (0.1/√12 m/s² per sample at 60 Hz: 0.0037)
-    rest_acceleration_sigma: float = 0.01  # m/s², hand sway in a window's mean acceleration
-    rest_velocity_sigma: float = 0.003  # m/s, hand sway in a window's mean velocity
-    pieces: int = 1  # parts of each rest window whose mean acceleration is observed
+    noise_density: float = 0.0045  # m/s²/√Hz, white acceleration error besides the rounding
+    # (sensor noise 0.0015–0.003, and what else the model leaves out)
+    sway_sigma: float = 0.0013  # m, per axis, the hand's sway about a rest's position
+    sway_band: tuple[float, float] = (0.1, 1.0)  # Hz, where the sway's (flat) spectrum lies
+    pin_spacing: float = 0.1  # s, between the positions pinned in a rest window
     rounding_step: float = ROUNDING_STEP  # m/s², 0 for a recording that is not rounded
 
 
@@ -68,7 +77,7 @@ class SmoothedMove:
     orientation: Array  # (n, 4) device → world, corrected, every sample of the span
     velocity: Array  # (n, 3) m/s, corrected, world
     position: Array  # (n, 3) m, corrected, relative to sample ``first``, world
-    displacement: Array  # (3,) m, position[last] − position[first]
+    displacement: Array  # (3,) m, position[last] − position[first]: rest to rest
     displacement_covariance: Array  # (3, 3) m²
 
 
@@ -90,29 +99,37 @@ def _cumulative(t: Array, values: Array) -> Array:
     return np.concatenate([np.zeros((1, *values.shape[1:])), np.cumsum(steps, axis=0)])
 
 
-def rounding_bias_sigma(spread: Array, step: float) -> Array:
-    """RMS bias of a rounding quantiser of ``step`` dithered by noise of std ``spread``."""
-    if step <= 0.0:
-        return np.zeros_like(spread)
-    amplitude = step / np.pi * np.exp(-2.0 * np.pi**2 * (spread / step) ** 2)
-    return np.asarray(amplitude / np.sqrt(2.0))
+def walk_covariances(a: Array, b: Array) -> tuple[Array, Array]:
+    """For a unit-density random walk W (E[W(s)W(t)] = min(s, t)) and X = ∫₀ W, both from 0:
+    Cov(X(a_i), X(b_j)) and Cov(W(a_i), X(b_j)), (len(a), len(b)) each (times ≥ 0)."""
+    aa, bb = a[:, None], b[None, :]
+    low, high = np.minimum(aa, bb), np.maximum(aa, bb)
+    xx = 0.5 * low * low * high - low**3 / 6.0
+    wx = np.where(aa <= bb, aa * bb - 0.5 * aa * aa, 0.5 * bb * bb)
+    return xx, wx
 
 
-def _mean_min(a: Array, b: Array) -> Array:
-    """mean over b of min(a_i, b_j), for every a_i (b sorted ascending)."""
-    below = np.searchsorted(b, a, side="right")  # how many b_j ≤ a_i
-    sums = np.concatenate([[0.0], np.cumsum(b)])
-    return np.asarray((sums[below] + a * (b.shape[0] - below)) / b.shape[0])
+def sway_covariance(lag: Array, sigma: float, band: tuple[float, float]) -> Array:
+    """Covariance of a stationary process of std ``sigma`` whose spectrum is flat over ``band``
+    (Hz) and zero elsewhere, at time differences ``lag`` (s)."""
+    low, high = band
+    x = np.abs(lag)
+    safe = np.where(x > 0.0, x, 1.0)
+    ratio = (np.sin(2.0 * np.pi * high * safe) - np.sin(2.0 * np.pi * low * safe)) / (
+        2.0 * np.pi * (high - low) * safe
+    )
+    return np.asarray(sigma**2 * np.where(x > 0.0, ratio, 1.0))
 
 
-def _mean_integral_min(a: Array, b: Array) -> Array:
-    """mean over b of ∫₀^{a_i} min(u, b_j) du, for every a_i (b sorted ascending):
-    b_j·a_i − b_j²/2 where b_j ≤ a_i, else a_i²/2."""
-    below = np.searchsorted(b, a, side="right")
-    sums = np.concatenate([[0.0], np.cumsum(b)])
-    squares = np.concatenate([[0.0], np.cumsum(b * b)])
-    above = b.shape[0] - below
-    return np.asarray((a * sums[below] - 0.5 * squares[below] + 0.5 * above * a * a) / b.shape[0])
+def _pins(tau: Array, start: int, stop: int, spacing: float) -> Array:
+    """Indices of samples about ``spacing`` s apart over [start, stop), both ends included."""
+    count = max(2, round(float(tau[stop - 1] - tau[start]) / spacing) + 1)
+    return np.unique(np.round(np.linspace(start, stop - 1, count)).astype(np.int64))
+
+
+def _contrasts(size: int) -> Array:
+    """Each pin less the mean of its window's pins, the last dropped: (size − 1, size)."""
+    return (np.eye(size) - 1.0 / size)[: size - 1]
 
 
 def smooth_move(
@@ -167,70 +184,74 @@ def smooth_move(
         ]
     )
     prior = sigmas**2  # diagonal
+    # White acceleration error: the setting's, and the rounding's step/√12 per sample.
+    dt_mean = float(tau[-1]) / max(n - 1, 1)
+    q_walk = s.noise_density**2 + s.rounding_step**2 / 12.0 * dt_mean  # m²/s³
 
-    start, end = slice(0, start_window), slice(end_start, n)
-    # Acceleration observations: the mean over each of ``pieces`` parts of each window (the
-    # tilt at several times of a rest: the gyro bias in between); velocity: each window's mean.
-    pieces = [
-        piece
-        for window in (start, end)
-        for piece in np.array_split(np.arange(window.start, window.stop), s.pieces)
-        if piece.size
-    ]
-    m_a = 3 * len(pieces)
-    h = np.concatenate(
-        [a_basis[piece].mean(axis=0) for piece in pieces]
-        + [v_basis[start].mean(axis=0), v_basis[end].mean(axis=0)]
-    )  # (m_a + 6, p)
-    y = np.concatenate(
-        [acceleration[piece].mean(axis=0) for piece in pieces]
-        + [velocity[start].mean(axis=0), velocity[end].mean(axis=0)]
-    )
-    q_walk = s.noise_density**2  # m²/s³
-    tau_s, tau_e = tau[start], tau[end]
-    m = m_a + 6
-    noise = np.zeros((m, m))
-    for index, piece in enumerate(pieces):
-        spread = accelerometer[piece].std(axis=0)
-        device = rounding_bias_sigma(spread, s.rounding_step) ** 2 + spread**2 / piece.size
-        mean_rotation = rotation[piece].mean(axis=0)
-        block = slice(3 * index, 3 * index + 3)
-        noise[block, block] = mean_rotation @ np.diag(
-            device
-        ) @ mean_rotation.T + s.rest_acceleration_sigma**2 * np.eye(3)
-    walk = np.array(
-        [
-            [_mean_min(tau_s, tau_s).mean(), _mean_min(tau_s, tau_e).mean()],
-            [_mean_min(tau_e, tau_s).mean(), _mean_min(tau_e, tau_e).mean()],
-        ]
-    )
-    noise[m_a:, m_a:] += np.kron(q_walk * walk + s.rest_velocity_sigma**2 * np.eye(2), np.eye(3))
-    innovation = (h * prior) @ h.T + noise
+    # Pins of both windows; y = their contrasts within each window, per axis.
+    start_pins = _pins(tau, 0, start_window, s.pin_spacing)
+    end_pins = _pins(tau, end_start, n, s.pin_spacing)
+    pins = np.concatenate([start_pins, end_pins])
+    k_s, k_e = start_pins.shape[0], end_pins.shape[0]
+    contrasts = np.zeros((k_s + k_e - 2, k_s + k_e))
+    contrasts[: k_s - 1, :k_s] = _contrasts(k_s)
+    contrasts[k_s - 1 :, k_s:] = _contrasts(k_e)
+    tp = tau[pins]
+    xx, _ = walk_covariances(tp, tp)
+    window = np.concatenate([np.zeros(k_s, dtype=bool), np.ones(k_e, dtype=bool)])
+    same = window[:, None] == window[None, :]
+    sway = np.where(same, sway_covariance(tp[:, None] - tp[None, :], s.sway_sigma, s.sway_band), 0)
+    latent = q_walk * xx + sway  # (K, K) covariance of X + S at the pins, per axis
+    m = contrasts.shape[0]
+    h = np.einsum("fk,kip->fip", contrasts, p_basis[pins]).reshape(3 * m, -1)
+    y = (contrasts @ position[pins]).reshape(-1)
+    innovation = (h * prior) @ h.T + np.kron(contrasts @ latent @ contrasts.T, np.eye(3))
     weights = np.linalg.solve(innovation, y)
     theta = prior * (h.T @ weights)  # posterior mean of the parameters
+    w = weights.reshape(m, 3)
 
-    # Random-walk cross-covariances with the two velocity observations (per axis, scalar).
-    walk_v = q_walk * np.stack([_mean_min(tau, tau_s), _mean_min(tau, tau_e)], axis=1)
-    walk_p = q_walk * np.stack([_mean_integral_min(tau, tau_s), _mean_integral_min(tau, tau_e)], 1)
-    w_v = weights[m_a:].reshape(2, 3)
-    velocity_error = v_basis @ theta + walk_v @ w_v
-    position_error = p_basis @ theta + walk_p @ w_v
-    velocity = velocity - velocity_error
-    position = position - position_error
-    position = position - position[first]
+    # Posterior means of W and X at every sample, of the sway at the pins.
+    xx_all, wx_all = walk_covariances(tau, tp)
+    toward = w.T @ contrasts  # (3, K): the weights carried back onto the pins
+    velocity = velocity - (v_basis @ theta + q_walk * wx_all @ toward.T)
+    corrected = position - (p_basis @ theta + q_walk * xx_all @ toward.T)
+    sway_hat = sway @ toward.T  # (K, 3)
+    rests = corrected[pins] - sway_hat
+    displacement = rests[k_s:].mean(axis=0) - rests[:k_s].mean(axis=0)
+
+    # Reach the end rest's position along the smoothed path: the difference from its edge
+    # sample (the sway estimated there) spread linearly over the move.
+    duration = float(tau[last] - tau[first])
+    ramp = np.clip((tau - tau[first]) / duration, 0.0, 1.0)[:, None]
+    gap = (corrected[last] - corrected[first]) - displacement
+    position = corrected - corrected[first] - ramp * gap
+    inside = (tau > tau[first]) & (tau < tau[last])
+    velocity[inside] -= gap / duration
     epsilon = attitude @ theta[:15]
     orientation = quat.normalize(quat.multiply(quat.from_rotation_vector(epsilon), q))
 
-    # Covariance of the displacement error e_p(last) − e_p(first).
-    delta_c = p_basis[last] - p_basis[first]  # (3, p)
-    length = tau[last] - tau[first]
-    prior_cov = (delta_c * prior) @ delta_c.T + q_walk * (
-        tau[first] * length**2 + length**3 / 3.0
-    ) * np.eye(3)
-    cross = (delta_c * prior) @ h.T  # (3, m)
-    walk_cross = walk_p[last] - walk_p[first]  # (2,)
-    cross[:, m_a:] += np.kron(walk_cross, np.eye(3))
-    covariance = prior_cov - cross @ np.linalg.solve(innovation, cross.T)
+    # Covariance of (displacement − the true one between the two edge samples). The estimate
+    # is Lᵀy with L the weights of g = mean_end(X + S + p-error) − mean_start(...); the edge
+    # displacement's error is g less the sway's deviation at the two edges.
+    mean_weights = np.concatenate([np.full(k_s, -1.0 / k_s), np.full(k_e, 1.0 / k_e)])
+    edge = np.zeros(k_s + k_e)
+    edge[k_s - 1], edge[k_s] = 1.0, -1.0  # pins[k_s − 1] = first, pins[k_s] = last
+    delta_c = np.einsum("k,kip->ip", mean_weights, p_basis[pins])  # (3, p)
+    cross_theta = (delta_c * prior) @ h.T  # (3, 3m)
+    cross_g = cross_theta + np.kron(mean_weights @ latent @ contrasts.T, np.eye(3))
+    truth_weights = mean_weights @ latent + edge @ sway  # latent cross with g' = g + edge sway
+    cross_truth = cross_theta + np.kron(truth_weights @ contrasts.T, np.eye(3))
+    variance_truth = float(
+        mean_weights @ latent @ mean_weights + 2.0 * edge @ sway @ mean_weights + edge @ sway @ edge
+    )
+    gain_g = np.linalg.solve(innovation, cross_g.T)  # (3m, 3)
+    covariance = (
+        (delta_c * prior) @ delta_c.T
+        + variance_truth * np.eye(3)
+        - cross_truth @ gain_g
+        - gain_g.T @ cross_truth.T
+        + cross_g @ gain_g
+    )
     covariance = 0.5 * (covariance + covariance.T)
     return SmoothedMove(
         orientation=orientation,

@@ -37,10 +37,9 @@ HAND_RESTS = RestSettings(
     horizontal_acceleration=0.12, vertical_acceleration=0.12, gyroscope_std=0.05
 )
 
-# The hand's sway averages out of a rest window's mean acceleration (windows of 1.5–2.3 s):
-# 0.002 m/s², not the smoother's generic 0.01, which shortens every line; a white acceleration
-# error of 0.008 m/s²/√Hz (generic 0.0045) keeps the 1σ honest then (tuned on seeds 0–99).
-ESKF_SMOOTHER = SmootherSettings(rest_acceleration_sigma=0.002, noise_density=0.008)
+# A white acceleration error of 0.009 m/s²/√Hz besides the rounding's (generic 0.0045: the
+# sensor's noise) keeps the 1σ honest over every simulated move (tuned on seeds 0–99).
+ESKF_SMOOTHER = SmootherSettings(noise_density=0.009)
 
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
@@ -51,7 +50,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "velocity; velocity random walk), with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
             "eskf",
-            version="eskf-3",
+            version="eskf-4",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
