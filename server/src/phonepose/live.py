@@ -24,6 +24,7 @@ import logging
 import math
 import secrets
 import time
+import weakref
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -69,10 +70,11 @@ EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer befor
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
 MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
 REAP_INTERVAL_S = 1.0  # s between checks for timed-out phones and abandoned trials
-# Threads that write and fsync batches. An fsync takes milliseconds, and the file system
-# commits concurrent ones together, so many phones' fsyncs in parallel cost little more than
-# one; on the event loop they would queue behind each other and stall every connection.
-STORAGE_THREADS = 64
+# Threads that fsync batches. An fsync takes milliseconds, and the file system commits
+# concurrent ones together, so a commit round spreads its fsyncs over a few threads; on the
+# event loop they would queue behind each other and stall every connection.
+STORAGE_THREADS = 16
+COMMIT_THREADS = 8  # storage threads one commit round spreads its fsyncs over
 
 CLOSE_PROTOCOL_VERSION = 4002
 CLOSE_FORBIDDEN = 4003
@@ -148,10 +150,7 @@ class Trial:
     last_pose: str | None = None  # the last pose message, encoded
     synced_seq: int = -1  # the last batch fsynced and acknowledged
     synced_samples: int = 0  # samples stored up to it
-    sync_task: asyncio.Task[None] | None = None
-    synced_at: float = -math.inf  # event-loop time the last fsync began
-    gathering: asyncio.Future[None] | None = None  # set while batches gather for one fsync
-    hurry: int = 0  # waiters (a ping, a stop) that want the acks now
+    sync_failed: bool = False  # the last commit of this trial's batches failed
 
     @property
     def trial_id(self) -> str:
@@ -353,6 +352,11 @@ class Hub:
         self.viewers: set[Viewer] = set()
         self._audiences: dict[str, list[Viewer]] = {}  # phone → viewers it goes to (a cache)
         self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
+        # Group commit (see _commit_rounds), per event loop: a server has one; a test client
+        # may run each connection on its own.
+        self._commit_states: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, _Commits] = (
+            weakref.WeakKeyDictionary()
+        )
         self.announced_ms = 0.0  # server clock of the last phones message
         # (arrival, ms from a batch's arrival to its pose's broadcast) of recent batches: what
         # `phonepose bench load` reads at /api/live/latency.
@@ -965,47 +969,87 @@ class Hub:
                 await socket.send_text(encode(message))
         self._post_events(phone, output.events)
 
+    def _commits(self) -> _Commits:
+        loop = asyncio.get_running_loop()
+        state = self._commit_states.get(loop)
+        if state is None:
+            state = self._commit_states[loop] = _Commits()
+        return state
+
     def _sync_soon(self, phone: Phone, trial: Trial) -> None:
-        if trial.sync_task is None or trial.sync_task.done():
-            trial.sync_task = asyncio.create_task(self._sync(phone, trial))
+        state = self._commits()
+        state.dirty[trial.trial_id] = (phone, trial)
+        if state.committer is None or state.committer.done():
+            state.committer = asyncio.create_task(self._commit_rounds(state))
 
-    async def _sync(self, phone: Phone, trial: Trial) -> None:
-        """Group commit: fsync what is written, then acknowledge up to the last batch it holds.
+    async def _commit_rounds(self, state: _Commits) -> None:
+        """Group commit across phones: batches are acknowledged only once on disk, but one
+        round of fsyncs covers every batch every phone wrote since the last round.
 
-        A phone's batches are acknowledged only once on disk, as before, but one fsync covers
-        every batch that arrived while the previous one ran (an fsync takes milliseconds; a
-        phone sends a batch every 100 ms; a hundred phones would otherwise queue their fsyncs).
-        The pose of a batch does not wait for it.
+        Rounds are at least ``commit_interval_s`` apart (unless a ping or a stop waits for its
+        acks) and their fsyncs run on a few storage threads together: a hundred phones cost
+        a few rounds a second, not a thousand fsyncs and thread hand-offs. The pose of a batch
+        never waits for any of it.
         """
         loop = asyncio.get_running_loop()
-        while trial.synced_seq < trial.next_seq - 1 and not trial.writer.closed:
-            wait = trial.synced_at + self.limits.commit_interval_s - loop.time()
-            if wait > 0 and not trial.hurry:
-                await _gather(trial, wait)
-                continue  # (the trial may have closed meanwhile)
-            trial.synced_at = loop.time()
-            target, samples = trial.next_seq - 1, trial.samples
-            try:
-                await loop.run_in_executor(self._storage, trial.writer.sync)
-            except ArchiveError as error:
-                if not trial.writer.closed:
+        while state.dirty:
+            wait = state.committed_at + self.limits.commit_interval_s - loop.time()
+            if wait > 0 and not state.hurry:
+                await state.gather(wait)
+                continue
+            state.committed_at = loop.time()
+            if state.round_done is None or state.round_done.done():
+                state.round_done = loop.create_future()
+            done = state.round_done
+            batch = [
+                (phone, trial, trial.next_seq - 1, trial.samples)
+                for phone, trial in state.dirty.values()
+            ]
+            state.dirty.clear()
+            writers = [trial.writer for _, trial, _, _ in batch]
+            shares = [writers[k::COMMIT_THREADS] for k in range(min(COMMIT_THREADS, len(writers)))]
+            problems: dict[int, str] = {}
+            for found in await asyncio.gather(
+                *(loop.run_in_executor(self._storage, _sync_writers, share) for share in shares)
+            ):
+                problems.update(found)
+            for phone, trial, target, samples in batch:
+                problem = problems.get(id(trial.writer))
+                if problem is not None:
+                    trial.sync_failed = True
+                    if not trial.writer.closed:
+                        error = ProtocolError("storage", problem, seq=target)
+                        await self._send_phone(phone, error.to_message())
+                elif target > trial.synced_seq:
+                    trial.sync_failed = False
+                    trial.synced_seq, trial.synced_samples = target, samples
                     await self._send_phone(
-                        phone, ProtocolError("storage", str(error), seq=target).to_message()
+                        phone, {"type": "ack", "seq": target, "samples": samples}
                     )
-                return
-            trial.synced_seq, trial.synced_samples = target, samples
-            await self._send_phone(phone, {"type": "ack", "seq": target, "samples": samples})
+            done.set_result(None)
 
     async def _synced(self, trial: Trial) -> None:
-        """Wait until every written batch of the trial is fsynced and acknowledged."""
-        trial.hurry += 1
+        """Wait until every written batch of the trial is fsynced and acknowledged (or its
+        commit failed: the phone was told)."""
+        state = self._commits()
+        state.hurry += 1
         try:
-            while trial.sync_task is not None and not trial.sync_task.done():
-                if trial.gathering is not None and not trial.gathering.done():
-                    trial.gathering.set_result(None)  # no more gathering: fsync now
-                await asyncio.shield(trial.sync_task)
+            while (
+                trial.synced_seq < trial.next_seq - 1
+                and not trial.writer.closed
+                and state.committer is not None
+                and not state.committer.done()
+            ):
+                if state.gathering is not None and not state.gathering.done():
+                    state.gathering.set_result(None)  # no more gathering: commit now
+                if state.round_done is None or state.round_done.done():
+                    await asyncio.sleep(0)  # the round is about to begin
+                    continue
+                await asyncio.shield(state.round_done)
+                if trial.sync_failed:
+                    return
         finally:
-            trial.hurry -= 1
+            state.hurry -= 1
 
     # -- housekeeping ----------------------------------------------------------------------
 
@@ -1061,16 +1105,38 @@ class Hub:
         self.tracking.close()
 
 
-async def _gather(trial: Trial, seconds: float) -> None:
-    """Let batches gather for one fsync, unless someone waits for the acks."""
-    loop = asyncio.get_running_loop()
-    trial.gathering = waiter = loop.create_future()
-    timer = loop.call_later(seconds, _settle, waiter)
-    try:
-        await waiter
-    finally:
-        timer.cancel()
-        trial.gathering = None
+class _Commits:
+    """The group commit's state on one event loop."""
+
+    def __init__(self) -> None:
+        self.dirty: dict[str, tuple[Phone, Trial]] = {}  # trials written since the last round
+        self.committer: asyncio.Task[None] | None = None
+        self.committed_at = -math.inf  # event-loop time the last round began
+        self.gathering: asyncio.Future[None] | None = None  # set while a round waits
+        self.round_done: asyncio.Future[None] | None = None  # resolved as each round ends
+        self.hurry = 0  # waiters (a ping, a stop) that want their acks now
+
+    async def gather(self, seconds: float) -> None:
+        """Let batches gather for one round, unless someone waits for their acks."""
+        loop = asyncio.get_running_loop()
+        self.gathering = waiter = loop.create_future()
+        timer = loop.call_later(seconds, _settle, waiter)
+        try:
+            await waiter
+        finally:
+            timer.cancel()
+            self.gathering = None
+
+
+def _sync_writers(writers: list[TrialWriter]) -> dict[int, str]:
+    """On a storage thread: fsync each writer; what failed (by writer id) and why."""
+    problems: dict[int, str] = {}
+    for writer in writers:
+        try:
+            writer.sync()
+        except ArchiveError as error:
+            problems[id(writer)] = str(error)
+    return problems
 
 
 def _settle(waiter: asyncio.Future[None]) -> None:
