@@ -37,9 +37,9 @@ HAND_RESTS = RestSettings(
     horizontal_acceleration=0.12, vertical_acceleration=0.12, gyroscope_std=0.05
 )
 
-# A white acceleration error of 0.009 m/s²/√Hz besides the rounding's (generic 0.0045: the
+# A white acceleration error of 0.0085 m/s²/√Hz besides the rounding's (generic 0.0045: the
 # sensor's noise) keeps the 1σ honest over every simulated move (tuned on seeds 0–99).
-ESKF_SMOOTHER = SmootherSettings(noise_density=0.009)
+ESKF_SMOOTHER = SmootherSettings(noise_density=0.0085)
 
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
@@ -47,7 +47,8 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "default: error-state smoother. Hand-robust rests; each move re-propagated from the raw "
         "gyro at the real sample times and smoothed between its two rests (constant error "
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
-        "velocity; velocity random walk), with the displacement's 1σ. VQF for the live estimate",
+        "velocity; velocity random walk; each rest's position pinned, the hand swaying about "
+        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
             "eskf",
             version="eskf-4",
