@@ -384,6 +384,7 @@ def _serve(connection: Connection) -> None:
     channel = socket.socket(fileno=os.dup(connection.fileno()))
     connection.close()
     channel.setblocking(True)
+    _warm_up()
     settle_gc()
     with contextlib.suppress(OSError):
         # The server's own process moves every phone's messages: when both want a core, it
@@ -400,6 +401,23 @@ def _serve(connection: Connection) -> None:
                 answer = _answer(trials, request)
                 if answer is not None:  # at once: a pose does not wait for the next batch's
                     channel.sendall(_frame(answer))
+
+
+def _warm_up() -> None:
+    """Track one simulated move before the first phone's: what a tracker imports or builds on
+    first use (tens of milliseconds) is then not paid by a live batch."""
+    from phonepose.core.simulate import simulate
+
+    try:
+        samples = simulate("line_30cm", seed=0).samples
+        tracking = TrialTracking(
+            TrialSpec(trial_id="warm-up", phone_id="warm-up", tracker_name=trackers.default_name())
+        )
+        for start in range(0, len(samples), 6):
+            tracking.update(samples.slice(start, start + 6), seq=start // 6)
+        tracking.finish()
+    except Exception:  # a warm-up that fails costs the first phone time, nothing else
+        log.exception("tracker warm-up failed")
 
 
 def _answer(trials: dict[str, TrialTracking], request: Any) -> Any:
