@@ -205,17 +205,39 @@ def smooth_move(
     m = contrasts.shape[0]
     h = np.einsum("fk,kip->fip", contrasts, p_basis[pins]).reshape(3 * m, -1)
     y = (contrasts @ position[pins]).reshape(-1)
-    innovation = (h * prior) @ h.T + np.kron(contrasts @ latent @ contrasts.T, np.eye(3))
-    weights = np.linalg.solve(innovation, y)
+    # The innovation covariance h P hᵀ + M ⊗ I₃ (M: the contrasts' walk and sway, the same for
+    # each axis) is solved through M⁻¹ and a p × p system (Woodbury), not as one 3m × 3m.
+    m_inverse = np.linalg.inv(contrasts @ latent @ contrasts.T) if m else np.zeros((0, 0))
+
+    def noise_solve(b: Array) -> Array:
+        shaped = b.reshape(m, 3, -1)
+        return np.asarray(np.einsum("fg,gir->fir", m_inverse, shaped).reshape(b.shape))
+
+    scaled = noise_solve(h)  # (3m, p)
+    core = np.diag(1.0 / prior) + h.T @ scaled
+
+    def solve(b: Array) -> Array:
+        """(h P hᵀ + M ⊗ I₃)⁻¹ b for b of 3m rows."""
+        return noise_solve(b) - scaled @ np.linalg.solve(core, scaled.T @ b)
+
+    weights = solve(y[:, None])[:, 0]
     theta = prior * (h.T @ weights)  # posterior mean of the parameters
     w = weights.reshape(m, 3)
 
-    # Posterior means of W and X at every sample, of the sway at the pins.
-    xx_all, wx_all = walk_covariances(tau, tp)
-    toward = w.T @ contrasts  # (3, K): the weights carried back onto the pins
-    velocity = velocity - (v_basis @ theta + q_walk * wx_all @ toward.T)
-    corrected = position - (p_basis @ theta + q_walk * xx_all @ toward.T)
-    sway_hat = sway @ toward.T  # (K, 3)
+    # Posterior means of W and X at every sample, of the sway at the pins. With c_k the
+    # weights carried back onto the pins, Ŵ(τ) = q Σ_k c_k Cov(W(τ), X(t_k)), whose rate
+    # q Σ_k c_k (t_k − τ)₊ is linear between samples: integrated like the velocity, in O(n).
+    toward = (w.T @ contrasts).T  # (K, 3)
+    suffix = np.zeros((pins.shape[0] + 1, 3))
+    suffix_t = np.zeros((pins.shape[0] + 1, 3))
+    suffix[:-1] = np.cumsum(toward[::-1], axis=0)[::-1]
+    suffix_t[:-1] = np.cumsum((toward * tp[:, None])[::-1], axis=0)[::-1]
+    later = np.searchsorted(tp, tau, side="right")  # the pins with t_k > τ
+    rate = q_walk * (suffix_t[later] - tau[:, None] * suffix[later])
+    walk_velocity = _cumulative(t, rate)
+    velocity = velocity - (v_basis @ theta + walk_velocity)
+    corrected = position - (p_basis @ theta + _cumulative(t, walk_velocity))
+    sway_hat = sway @ toward  # (K, 3)
     rests = corrected[pins] - sway_hat
     displacement = rests[k_s:].mean(axis=0) - rests[:k_s].mean(axis=0)
 
@@ -244,7 +266,7 @@ def smooth_move(
     variance_truth = float(
         mean_weights @ latent @ mean_weights + 2.0 * edge @ sway @ mean_weights + edge @ sway @ edge
     )
-    gain_g = np.linalg.solve(innovation, cross_g.T)  # (3m, 3)
+    gain_g = solve(cross_g.T)  # (3m, 3)
     covariance = (
         (delta_c * prior) @ delta_c.T
         + variance_truth * np.eye(3)
