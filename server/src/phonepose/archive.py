@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from phonepose.archive_index import Index, Query, json_safe
 from phonepose.canonical_csv import write_csv
@@ -331,11 +332,9 @@ class TrialWriter:
         last_t = self.last_t
         if last_t is not None and samples[0]["t"] <= last_t:
             raise ArchiveError(f"batch {seq} does not start after t={last_t} s")
-        line = json.dumps(
-            {"seq": seq, "received_ms": received_ms, "samples": samples},
-            separators=(",", ":"),
-            allow_nan=False,
-        ).encode("utf-8")
+        # The samples are validated (the protocol, the CSV reader): finite numbers. orjson
+        # writes the same compact JSON as the standard encoder, several times faster.
+        line = orjson.dumps({"seq": seq, "received_ms": received_ms, "samples": samples})
         try:
             if self._descriptor is None:
                 self._descriptor = os.open(

@@ -496,9 +496,9 @@ class Hub:
         try:
             while True:
                 try:
-                    text = await asyncio.wait_for(
-                        socket.receive_text(), timeout=self.limits.phone_timeout_s
-                    )
+                    # (a timeout scope, not wait_for: that makes a task per message)
+                    async with asyncio.timeout(self.limits.phone_timeout_s):
+                        text = await socket.receive_text()
                 except TimeoutError:
                     log.info(
                         "phone %s sent nothing for %g s",
