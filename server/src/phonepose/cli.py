@@ -443,7 +443,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--report", default="bench-results", help="folder for the report (markdown and figures)"
     )
     bench.add_argument("--phones", type=int, default=100, help="load: simulated phones")
-    bench.add_argument("--seconds", type=float, default=10.0, help="load: s of streaming")
+    bench.add_argument(
+        "--seconds", type=float, default=30.0, help="load: s measured (after the phones joined)"
+    )
     bench.add_argument("--key", default=None, help="load: the access key viewers give")
     bench.add_argument("--profile", default=None, help="load: cProfile the server into this file")
     bench.add_argument(

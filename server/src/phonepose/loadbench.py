@@ -63,6 +63,11 @@ SERVER_START_TIMEOUT_S = 30.0
 SETUP_TIMEOUT_S = 60.0  # s for every phone and viewer to connect, pair and start its trial
 DRAIN_TIMEOUT_S = 15.0  # s after the last batch for acks and trial_stopped to arrive
 WARM_UP_S = 1.0  # s of streaming left out of the latency figures (trackers settle, caches fill)
+# s over which the phones join, one after another, as a class's phones do (in lockstep all
+# join at once). The figures are over the `seconds` after every phone has joined and streamed
+# WARM_UP_S.
+RAMP_S = 5.0
+GOLDEN = 0.6180339887498949  # spreads the phones' send instants evenly, whatever their number
 STREAM_SETUP_S = 0.25  # s to simulate one stream (before the phones connect)
 STREAMS = 20  # simulated streams (seeds) the phones share: each phone starts its own way
 TRAJECTORIES = ("l_shape", "semicircle", "line_1m", "figure8_tilt", "line_30cm")
@@ -140,6 +145,7 @@ class PhoneRun:
     batches_sent: int = 0
     acked_seq: int = -1
     last_ack_s: float = 0.0  # wall clock (time.time) of the last ack
+    begin_s: float = 0.0  # wall clock of the first batch
     stopped_samples: int | None = None
     send_ms: dict[int, float] = field(default_factory=dict)  # seq → client clock at send
     broadcast_ms: list[float] = field(default_factory=list)
@@ -223,6 +229,7 @@ async def _one(
     start_at: float,
     seconds: float,
     phase: float,
+    ramp: float,
     ready: asyncio.Event,
 ) -> None:
     ws_url = base_url.replace("http://", "ws://")
@@ -252,9 +259,14 @@ async def _one(
             receiving = asyncio.create_task(_phone_loop(phone, run, stopped))
             watching = asyncio.create_task(_viewer_loop(viewer, run, stop_viewer))
             loop = asyncio.get_running_loop()
-            begin = loop.time() + max(0.0, start_at - time.time()) + phase
-            end = begin + seconds
-            run.warm_until_ms = (time.time() + (begin - loop.time()) + WARM_UP_S) * 1000.0
+            # Wall clock → loop clock; the phone joins at start_at + phase, every phone streams
+            # until the measured window (after the last has joined and warmed up) ends.
+            offset = loop.time() - time.time()
+            begin = start_at + phase + offset
+            window = start_at + ramp + WARM_UP_S
+            end = window + seconds + offset
+            run.warm_until_ms = window * 1000.0
+            run.begin_s = start_at + phase
             await asyncio.sleep(max(0.0, begin - loop.time()))
             seq = 0
             tick = begin
@@ -280,6 +292,14 @@ async def _one(
             for task in (receiving, watching):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await task
+
+
+def _phase(index: int, n: int, lockstep: bool) -> float:
+    """When phone ``index`` of ``n`` sends its first batch, in s after the start: phones send
+    at instants spread evenly over the 100 ms between batches (a real class's are random),
+    and join one after another over RAMP_S (in lockstep: all within one interval)."""
+    spread = BATCH_INTERVAL_S * ((index * GOLDEN) % 1.0)
+    return spread if lockstep else RAMP_S * index / n + spread
 
 
 async def _drive(
@@ -314,16 +334,20 @@ async def _drive(
                 0 if lockstep else (run.index // count) % len(TRAJECTORIES),
                 start_at,
                 seconds,
-                BATCH_INTERVAL_S * run.index / n,
+                # Joined one after another over the ramp; in lockstep, spread only over one
+                # batch interval (the same motion within the same 100 ms).
+                _phase(run.index, n, lockstep),
+                0.0 if lockstep else RAMP_S,
                 ready,
             )
         )
         for run, ready in zip(runs, readies, strict=True)
     ]
     marks: list[float] = []
+    window = start_at + (0.0 if lockstep else RAMP_S) + WARM_UP_S
 
     async def mark() -> None:
-        await asyncio.sleep(max(0.0, start_at - time.time()))
+        await asyncio.sleep(max(0.0, window - time.time()))
         marks.append(time.process_time())
 
     marker = asyncio.create_task(mark())
@@ -364,6 +388,7 @@ def _run_to_json(run: PhoneRun) -> dict[str, Any]:
         "batches_sent": run.batches_sent,
         "acked_seq": run.acked_seq,
         "last_ack_s": run.last_ack_s,
+        "begin_s": run.begin_s,
         "stopped_samples": run.stopped_samples,
         "broadcast_ms": run.broadcast_ms,
         "viewer_ms": run.viewer_ms,
@@ -540,6 +565,7 @@ def run(
             streams = 1 if lockstep else min(STREAMS, phones)
             setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03 + STREAM_SETUP_S * streams)
             start_at = time.time() + setup_s + (1.5 if count > 1 else 0.0)
+            window_at = start_at + (0.0 if lockstep else RAMP_S) + WARM_UP_S  # figures from here
             jobs = [
                 {
                     "indices": share,
@@ -555,7 +581,7 @@ def run(
             cpu_before: list[float] = []
 
             async def sample_cpu() -> None:
-                await asyncio.sleep(max(0.0, start_at - time.time()))
+                await asyncio.sleep(max(0.0, window_at - time.time()))
                 cpu_before.append(cpu_seconds(server.pid))
                 cpu_before.append(time.monotonic())
                 cpu_before.append(cpu_seconds(server.pid, descendants=False))
@@ -581,14 +607,20 @@ def run(
                 with context.Pool(count) as pool:
                     pending = pool.map_async(_worker, jobs)
                     asyncio.run(sample_cpu())
-                    results = pending.get(timeout=seconds + SETUP_TIMEOUT_S + 4 * DRAIN_TIMEOUT_S)
+                    results = pending.get(
+                        timeout=window_at
+                        - time.time()
+                        + seconds
+                        + SETUP_TIMEOUT_S
+                        + 4 * DRAIN_TIMEOUT_S
+                    )
             streaming_end = time.monotonic()
             cpu_after = cpu_seconds(server.pid)
             main_after = cpu_seconds(server.pid, descendants=False)
             peak = peak_rss_mb(server.pid)
             runs = [r for result in results for r in result["runs"]]
             archived = _archived(server.url, server_key, runs)
-            since = (start_at + WARM_UP_S) * 1000.0
+            since = window_at * 1000.0
             try:
                 measured = _get_json(f"{server.url}/api/live/latency?since_ms={since}", server_key)
             except (OSError, ValueError):
@@ -651,7 +683,6 @@ def _figures(
     sent = sum(r["sent"] for r in runs)
     acked = sum(r["acked"] for r in runs)
     stored = sum(archived.get(r["trial_id"] or "", 0) for r in runs)
-    last_ack = max((r["last_ack_s"] for r in runs), default=start_at)
     errors: Counter[str] = Counter()
     for r in runs:
         errors.update(r["errors"])
@@ -671,7 +702,14 @@ def _figures(
         "phones_requested": phones,
         "seconds": seconds,
         # Stored samples over the time from the first batch to the last ack.
-        "samples_per_s": round(stored / max(last_ack - start_at, seconds), 1),
+        "samples_per_s": round(
+            sum(
+                archived.get(r["trial_id"] or "", 0)
+                / max(r["last_ack_s"] - r["begin_s"], seconds, 1e-9)
+                for r in runs
+            ),
+            1,
+        ),
         "p50_ms": _percentile(viewer, 50),
         "p99_ms": _percentile(viewer, 99),
         "broadcast_p50_ms": _percentile(broadcast, 50),
