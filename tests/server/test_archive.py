@@ -208,6 +208,36 @@ def test_a_full_disk_refuses_the_batch_and_leaves_the_file_whole(
     assert len(archive.samples(writer.trial_id)) == 12
 
 
+def test_queued_batches_are_written_by_sync_and_dropped_whole_when_the_disk_is_full(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    writer = _record(archive, 2)
+    before = (writer.folder / SAMPLES).read_bytes()
+    for seq in (2, 3, 4):  # the live path: queued, counted, not yet in the file
+        writer.append(seq, _samples(4 * seq), received_ms=0, sync=False)
+    assert writer.next_seq == 5 and writer.samples == 20
+    assert (writer.folder / SAMPLES).read_bytes() == before
+    with monkeypatch.context() as patch:
+        _failing_samples_write(patch, partial=30)  # part of the first line, then ENOSPC
+        with pytest.raises(ArchiveError, match=r"batch 2 and later ones.*disk is full"):
+            writer.sync()
+    # None of the three is in the file, and the trial is back at the last batch that is.
+    assert (writer.folder / SAMPLES).read_bytes() == before
+    assert writer.next_seq == 2 and writer.samples == 8 and writer.last_t == _samples(4, 4)[-1]["t"]
+    for seq in (2, 3):  # sent again once there is room: one write and one fsync for both
+        writer.append(seq, _samples(4 * seq), received_ms=0, sync=False)
+    writer.sync()
+    assert [json.loads(line)["seq"] for line in (writer.folder / SAMPLES).read_text().split()] == [
+        0,
+        1,
+        2,
+        3,
+    ]
+    writer.close()
+    assert scan_samples(writer.folder / SAMPLES).problem is None
+    assert archive.meta(writer.trial_id)["samples"] == 16
+
+
 def test_an_unwritable_folder_gives_a_clear_error_and_no_trial(
     archive: Archive, monkeypatch: pytest.MonkeyPatch
 ) -> None:

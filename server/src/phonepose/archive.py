@@ -289,6 +289,10 @@ class TrialWriter:
         self._descriptor: int | None = None
         self._closed = False
         self._broken: str | None = None  # set when a failed append could not be cut off
+        # Batches accepted with sync=False and not yet written: (line, seq, samples, last_t
+        # before the batch). The event loop adds to it; sync(), on a storage thread, writes.
+        self._pending: list[tuple[bytes, int, int, float | None]] = []
+        self._lock = threading.Lock()
 
     @property
     def folder(self) -> Path:
@@ -319,8 +323,11 @@ class TrialWriter:
         """Write one batch and fsync it; raises ArchiveError if that fails (then nothing of
         this batch is in the file, and the batch may be sent again with the same seq).
 
-        ``sync=False`` leaves the fsync to a later :meth:`sync`, which then covers every batch
-        written before it (the live path acknowledges them together: group commit)."""
+        ``sync=False`` only queues the batch (the metadata counts it at once): a later
+        :meth:`sync`, on a storage thread, writes every queued batch and fsyncs them together
+        (the live path acknowledges them then: group commit), so the event loop never waits
+        for the disk. If that write fails, the queued batches are dropped and the metadata
+        goes back to the last batch in the file (:meth:`sync` says so)."""
         if self._closed:
             raise ArchiveError(f"trial {self.trial_id} is closed")
         if self._broken is not None:
@@ -335,6 +342,12 @@ class TrialWriter:
         # The samples are validated (the protocol, the CSV reader): finite numbers. orjson
         # writes the same compact JSON as the standard encoder, several times faster.
         line = orjson.dumps({"seq": seq, "received_ms": received_ms, "samples": samples})
+        if not sync:
+            with self._lock:
+                self._pending.append((line + b"\n", seq, len(samples), last_t))
+                self._count(seq, samples)
+            return
+        self._write_pending()
         try:
             if self._descriptor is None:
                 self._descriptor = os.open(
@@ -347,6 +360,9 @@ class TrialWriter:
             self._cut_back()
             raise ArchiveError(_storage_message("could not store the batch", error)) from error
         self._size += len(line) + 1
+        self._count(seq, samples)
+
+    def _count(self, seq: int, samples: list[dict[str, Any]]) -> None:
         meta = self.meta
         meta["samples"] = int(meta["samples"]) + len(samples)
         meta["batches"] = int(meta["batches"]) + 1
@@ -387,11 +403,54 @@ class TrialWriter:
         self.meta.update(json_safe(fields))
         self._save()
 
+    def _write_pending(self) -> None:
+        """Write the queued batches (in one write); ArchiveError if the disk refuses: then
+        none of them is in the file, and the metadata is back at the last batch that is."""
+        with self._lock:
+            pending, self._pending = self._pending, []
+        if not pending:
+            return
+        data = b"".join(line for line, _, _, _ in pending)
+        try:
+            if self._descriptor is None:
+                self._descriptor = os.open(
+                    self.folder / SAMPLES, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644
+                )
+            _write_all(self._descriptor, data)
+        except OSError as error:
+            self._cut_back()
+            with self._lock:
+                dropped = pending + self._pending  # and what came meanwhile: seqs follow on
+                self._pending = []
+                meta = self.meta
+                meta["samples"] = int(meta["samples"]) - sum(n for _, _, n, _ in dropped)
+                meta["batches"] = int(meta["batches"]) - len(dropped)
+                meta["last_seq"] = dropped[0][1] - 1
+                meta["last_t"] = dropped[0][3]
+                if meta["last_t"] is None:
+                    meta["first_t"] = None
+                    meta["duration_s"] = 0.0
+                else:
+                    meta["duration_s"] = float(meta["last_t"]) - float(meta["first_t"])
+            raise ArchiveError(
+                _storage_message(f"could not store batch {dropped[0][1]} and later ones", error)
+            ) from error
+        self._size += len(data)
+
+    def flush(self) -> None:
+        """Write what is queued now (before reading the trial back while it is open)."""
+        if not self._closed:
+            self._write_pending()
+
     def sync(self) -> None:
-        """fsync every batch written so far; ArchiveError if the disk refuses (the trial then
-        takes no more batches: what was acknowledged before is safe, the rest is not)."""
+        """Write the queued batches and fsync every batch written so far; ArchiveError if the
+        disk refuses (a failed write drops the queued batches, which may be sent again; a
+        failed fsync means the trial takes no more: what was acknowledged is safe)."""
+        if self._closed:
+            return
+        self._write_pending()
         descriptor = self._descriptor
-        if descriptor is None or self._closed:
+        if descriptor is None:
             return
         try:
             os.fsync(descriptor)
@@ -402,6 +461,8 @@ class TrialWriter:
     def close(self, *, status: str = "complete", **fields: Any) -> dict[str, Any]:
         if status not in STATUSES:
             raise ValueError(f"unknown status {status!r}")
+        with contextlib.suppress(ArchiveError):
+            self._write_pending()  # (a failure put the metadata back at what the file holds)
         if self._descriptor is not None:
             with contextlib.suppress(OSError):
                 os.fsync(self._descriptor)  # batches written without their own fsync

@@ -814,6 +814,7 @@ class Hub:
 
     def _stored(self, trial: Trial) -> Samples | None:
         try:
+            trial.writer.flush()  # what is queued, so the recording read back has it
             samples = self.archive.recording(trial.trial_id).samples
         except ArchiveError as error:
             log.error("trial %s cannot be read back: %s", trial.trial_id, error)
@@ -1018,8 +1019,7 @@ class Hub:
                 if problem is not None:
                     trial.sync_failed = True
                     if not trial.writer.closed:
-                        error = ProtocolError("storage", problem, seq=target)
-                        await self._send_phone(phone, error.to_message())
+                        await self._storage_failed(phone, trial, problem)
                 elif target > trial.synced_seq:
                     trial.sync_failed = False
                     trial.synced_seq, trial.synced_samples = target, samples
@@ -1027,6 +1027,28 @@ class Hub:
                         phone, {"type": "ack", "seq": target, "samples": samples}
                     )
             done.set_result(None)
+
+    async def _storage_failed(self, phone: Phone, trial: Trial, problem: str) -> None:
+        """The disk refused batches already tracked: the trial goes back to what the file
+        holds (the phone sends the rest again: they were not acknowledged) and its tracker
+        is rebuilt from there."""
+        writer = trial.writer
+        dropped = writer.next_seq  # the first batch not stored
+        if dropped <= trial.next_seq - 1:
+            trial.next_seq, trial.samples, trial.last_t = (
+                writer.next_seq,
+                writer.samples,
+                writer.last_t,
+            )
+            error = ProtocolError("storage", problem, seq=dropped)
+            await self._send_phone(phone, error.to_message())
+            if phone.trial is trial:
+                with contextlib.suppress(Exception):  # its state counted the dropped batches
+                    await self.tracking.finish(trial.trial_id)
+                await self._track(phone, trial, self._stored(trial), quiet=True)
+        else:  # the write went through; the fsync failed: the trial takes no more batches
+            error = ProtocolError("storage", problem, seq=trial.next_seq - 1)
+            await self._send_phone(phone, error.to_message())
 
     async def _synced(self, trial: Trial) -> None:
         """Wait until every written batch of the trial is fsynced and acknowledged (or its
