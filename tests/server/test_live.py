@@ -529,3 +529,21 @@ def test_a_batch_over_the_servers_limit_is_refused_and_nothing_stored(tmp_path: 
         phone.send_json(_batch(0, 0, count=4))
         assert _receive_until(phone, "ack")["samples"] == 4
     assert len(Archive(tmp_path / "recordings").samples(trial_id)) == 4
+
+
+def test_batches_that_come_together_share_one_commit_and_a_ping_waits_for_it(
+    client: TestClient,
+) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        _open_trial(phone, "phone-commit")
+        for seq in range(10):  # faster than the commit interval (0.2 s)
+            phone.send_json(_batch(seq, 3 * seq))
+        phone.send_json({"type": "ping", "id": 7})
+        acks = []
+        while (message := phone.receive_json())["type"] != "pong":
+            if message["type"] == "ack":
+                acks.append(message)
+        # Every batch acknowledged before the pong, by a few cumulative acks, not ten.
+        assert acks[-1]["seq"] == 9 and acks[-1]["samples"] == 30
+        assert 1 <= len(acks) <= 3
+        assert [a["seq"] for a in acks] == sorted(a["seq"] for a in acks)
