@@ -441,6 +441,26 @@ def _answer(trials: dict[str, TrialTracking], request: Any) -> Any:
         return (number, False, f"{type(error).__name__}: {error}")
 
 
+@contextlib.contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """A worker's numpy does its small matrix products on one thread: BLAS's own threads,
+    one per core in every worker, spin while they wait and took whole milliseconds of CPU
+    from the other processes at every move's smoothing (the environment is read once, when
+    the worker's numpy loads; the server's own is left as it was)."""
+    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    saved = {name: os.environ.get(name) for name in names}
+    for name in names:
+        os.environ.setdefault(name, "1")
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 _HEADER = struct.Struct("!I")  # a frame: its length, then that many bytes of pickle
 
 
@@ -473,7 +493,8 @@ class _Worker:
         self.process = context.Process(
             target=_serve, args=(child,), name=f"phonepose-tracker-{index}", daemon=True
         )
-        self.process.start()
+        with _single_threaded_blas():
+            self.process.start()
         child.close()
         ours.setblocking(False)
         self._socket = ours
