@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -417,7 +418,10 @@ def test_silent_phone_is_timed_out_and_its_trial_closed_later(tmp_path: Path) ->
             pass
         assert message["code"] == 4010
     hub: Hub = client.app.state.hub  # type: ignore[attr-defined]
-    asyncio.run(hub.reap())
+    # On a thread of its own: in a full run the browser tests hold this thread's event loop.
+    reaper = threading.Thread(target=lambda: asyncio.run(hub.reap()))
+    reaper.start()
+    reaper.join(30)
     assert "silent" not in hub.phones
     assert Archive(tmp_path / "recordings").meta(trial_id)["status"] == "complete"
 
