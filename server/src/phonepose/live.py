@@ -825,6 +825,8 @@ class Hub:
         trial = phone.trial
         assert trial is not None
         phone.trial = None
+        with contextlib.suppress(ArchiveError):  # (close() says what failed)
+            trial.writer.flush()  # what is queued, before a calibration is fitted from the file
         final = await self._final(phone, trial)
         self._post_events(phone, final.events)
         meta = trial.writer.meta
