@@ -96,8 +96,8 @@ class LiveLimits:
     phone_timeout_s: float = 20.0  # s without any message before a phone's socket is closed
     resume_window_s: float = 300.0  # s a disconnected phone's trial waits to be resumed
     max_batch_samples: int = protocol.MAX_SAMPLES_PER_BATCH  # samples in one batch
-    # s a phone's fsyncs are at least apart: the batches between are covered by one fsync and
-    # acknowledged together (a ping or a trial_stop does not wait for it).
+    # s between commit rounds: each writes and fsyncs what every phone sent since the last,
+    # then acknowledges it (a ping or a trial_stop does not wait for the next round).
     commit_interval_s: float = 0.2
 
 
@@ -922,8 +922,8 @@ class Hub:
         if raw is None:
             raw = [sample.model_dump(exclude_none=True) for sample in batch.samples]
         try:
-            # Written now (to the page cache: microseconds), fsynced by _sync with whatever
-            # else arrives meanwhile, and acknowledged only then.
+            # Queued now (counted at once); the next commit round writes and fsyncs it with
+            # whatever else arrives meanwhile, and it is acknowledged only then.
             trial.writer.append(batch.seq, raw, received_ms=int(received), sync=False)
         except ArchiveError as error:
             raise ProtocolError("storage", str(error), seq=batch.seq) from None
@@ -938,7 +938,7 @@ class Hub:
             # Viewers' phone lists carry sample counts and rates: refresh them now and then
             # (once a second for all phones, not once per phone).
             self._announce()
-        # The batch is stored: whatever the tracker does now, nothing of it is lost.
+        # The batch is in the archive's queue: whatever the tracker does now, it is kept.
         try:
             output = await self.tracking.update(
                 trial.trial_id, raw, seq=batch.seq, rate_hz=phone.rate_hz, received_ms=received

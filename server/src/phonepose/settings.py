@@ -92,9 +92,9 @@ class Settings(BaseModel):
         0.2,
         ge=0.0,
         le=5.0,
-        description="s a phone's fsyncs are at least apart; the batches between share one and "
-        "are acknowledged together (acks come only after the fsync; a phone keeps what is not "
-        "acknowledged)",
+        description="s between commit rounds: each writes and fsyncs the batches every phone "
+        "sent since the last, then acknowledges them (acks come only after the fsync; a phone "
+        "keeps what is not acknowledged)",
     )
     tracker_workers: int | None = Field(
         None,
