@@ -3,10 +3,12 @@ worker that dies costs its trials nothing but the poses of the batches under way
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -56,12 +58,17 @@ def _app(tmp_path: Path, workers: int) -> TestClient:
 def _stream(
     client: TestClient, batches: list[dict[str, Any]], *, kill_at: int | None = None
 ) -> Any:
-    """Stream a trial; every pose the phone gets; the trial_stopped message."""
+    """Stream a trial; every pose the phone gets; the trial_stopped message; the corrections
+    and measurements the phone got, each with the seq of the last pose before it."""
     poses: dict[int, dict[str, Any]] = {}
+    revisions: list[tuple[int, dict[str, Any]]] = []
 
     def collect(message: dict[str, Any]) -> None:
         if message["type"] == "pose":
             poses[message["seq"]] = message
+        elif message["type"] in ("correction", "measurement"):
+            after = max(poses) if poses else -1
+            revisions.append((after, {k: v for k, v in message.items() if k != "trial_id"}))
 
     with client.websocket_connect("/ws/phone") as phone:
         phone.send_json({"type": "hello", "protocol": 1, "device_id": "worker-phone"})
@@ -82,7 +89,7 @@ def _stream(
             phone.send_json(batch)
         phone.send_json({"type": "trial_stop"})
         stopped = _until(phone, "trial_stopped", collect)
-    return poses, stopped
+    return poses, stopped, revisions
 
 
 def _until(
@@ -112,15 +119,34 @@ def test_worker_processes_give_the_same_poses_and_result_as_the_event_loop(
     tmp_path: Path, line: list[dict[str, Any]]
 ) -> None:
     with _app(tmp_path / "loop", 0) as client:
-        expected_poses, expected = _stream(client, line)
+        expected_poses, expected, expected_order = _stream(client, line)
     with _app(tmp_path / "workers", 2) as client:
         hub: Hub = client.app.state.hub  # type: ignore[attr-defined]
         assert isinstance(hub.tracking, WorkerPool) and hub.tracking.workers == 2
-        poses, stopped = _stream(client, line)
+        poses, stopped, order = _stream(client, line)
     assert sorted(poses) == sorted(expected_poses) and len(poses) == len(line)
+    # A worker solves a move after the pose of the batch that ended it went out, when it has
+    # time: the phone gets the same measurements, and corrections that cover the same poses
+    # and those sent meanwhile (the latest of which may have moved since), never before that
+    # pose.
+    assert [m["type"] for _, m in order] == [m["type"] for _, m in expected_order]
+    assert {m["type"] for _, m in order} == {"correction", "measurement"}
+    waited: set[int] = set()  # poses sent while a revision waited (provisional, then revised)
+    for (after, message), (expected_after, wanted) in zip(order, expected_order, strict=True):
+        assert after >= expected_after
+        waited |= set(range(expected_after + 1, after + 1))
+        if message["type"] == "measurement":
+            assert message == wanted
+        else:
+            assert message["from_t"] == wanted["from_t"]
+            path, wanted_path = np.array(message["path"]), np.array(wanted["path"])
+            assert len(path) >= len(wanted_path)
+            np.testing.assert_allclose(path[: len(wanted_path)], wanted_path, atol=1e-3)
     for seq, pose in poses.items():
         want = expected_poses[seq]
-        assert pose["p"] == want["p"] and pose["q"] == want["q"] and pose["path"] == want["path"]
+        assert pose["q"] == want["q"]
+        if seq not in waited:
+            assert pose["p"] == want["p"] and pose["path"] == want["path"]
     assert stopped["result"]["distance_m"] == expected["result"]["distance_m"]
     assert _measured(stopped) == _measured(expected)
     assert abs(stopped["result"]["measurements"][0]["distance_m"] - 0.30) < 0.05
@@ -130,10 +156,10 @@ def test_a_killed_worker_is_replaced_and_its_trial_rebuilt_from_storage(
     tmp_path: Path, line: list[dict[str, Any]]
 ) -> None:
     with _app(tmp_path / "loop", 0) as client:
-        _, expected = _stream(client, line)
+        _, expected, _ = _stream(client, line)
     with _app(tmp_path / "workers", 1) as client:
         kill_at = len(line) // 3  # during the first rest, before the move
-        poses, stopped = _stream(client, line, kill_at=kill_at)
+        poses, stopped, _ = _stream(client, line, kill_at=kill_at)
         trial = client.get(f"/api/trials/{stopped['trial_id']}").json()
     # Every batch stored and acknowledged; only the batch that met the dead worker has no pose.
     assert stopped["samples"] == sum(len(b["samples"]) for b in line) == trial["samples"]
@@ -141,6 +167,56 @@ def test_a_killed_worker_is_replaced_and_its_trial_rebuilt_from_storage(
     # The new worker replayed what was stored: the trial ends as if nothing had happened.
     assert _measured(stopped) == _measured(expected)
     assert stopped["result"]["distance_m"] == pytest.approx(expected["result"]["distance_m"])
+
+
+def test_a_revision_covers_every_pose_sent_before_it_and_measures_what_the_loop_does() -> None:
+    # Batches as fast as they come: the worker answers every pose first and solves each move
+    # when it has time. Whenever that is, a move's correction reaches the last pose sent.
+    rows = _rows("l_shape", seed=3)
+    batches = [rows[k : k + 6] for k in range(0, len(rows), 6)]
+    spec = TrialSpec(trial_id="t", phone_id="p", tracker_name="eskf")
+    here = TrialTracking(spec)
+    expected = [m for k, rows_k in enumerate(batches) for m in _in_process(here, rows_k, k)]
+    expected_final = here.finish()
+
+    async def stream() -> tuple[list[tuple[str, Any]], Any]:
+        pool = WorkerPool(1)
+        pool.start()
+        try:
+            pool.open(spec)
+            seen: list[tuple[str, Any]] = []  # in the order they resolved
+
+            async def one(seq: int, rows_k: list[dict[str, Any]]) -> None:
+                output = await pool.update("t", rows_k, seq=seq, received_ms=1.0)
+                seen.append(("pose", orjson.loads(output.pose or "null")))
+                if output.revision is not None:
+                    output.revision.add_done_callback(
+                        lambda done: seen.append(("revision", done.result()))
+                    )
+
+            await asyncio.gather(*(one(k, rows_k) for k, rows_k in enumerate(batches)))
+            final = await pool.finish("t")
+            return seen, final
+        finally:
+            pool.close()
+
+    # On a thread of its own: in a full run the browser tests hold this thread's event loop.
+    with ThreadPoolExecutor(1) as thread:
+        seen, final = thread.submit(asyncio.run, stream()).result()
+    revisions = [i for i, (kind, _) in enumerate(seen) if kind == "revision"]
+    assert revisions and final.failed is None
+    for i in revisions:
+        last_pose = max(v["t"] for kind, v in seen[:i] if kind == "pose")
+        corrections = [m for m in seen[i][1] if m["type"] == "correction"]
+        assert corrections and corrections[-1]["path"][-1][0] == round(last_pose, 4)
+    measured = [m for i in revisions for m in seen[i][1] if m["type"] == "measurement"]
+    assert measured == [m for m in expected if m["type"] == "measurement"]
+    assert final.result == expected_final.result
+
+
+def _in_process(here: TrialTracking, rows: list[dict[str, Any]], seq: int) -> list[Any]:
+    output = here.update(samples_from_rows(rows), seq=seq, received_ms=1.0)
+    return output.events + (here.revise() if output.revising else [])
 
 
 def test_tracking_in_a_worker_equals_tracking_here() -> None:

@@ -151,6 +151,9 @@ class Trial:
     synced_seq: int = -1  # the last batch fsynced and acknowledged
     synced_samples: int = 0  # samples stored up to it
     sync_failed: bool = False  # the last commit of this trial's batches failed
+    # Sends the revision (a move's solve) a batch's pose went out before, when the tracker
+    # has made it (the trial's poses go on meanwhile; the trial's end waits for it).
+    revising: asyncio.Task[None] | None = None
 
     @property
     def trial_id(self) -> str:
@@ -828,6 +831,7 @@ class Hub:
         with contextlib.suppress(ArchiveError):  # (close() says what failed)
             trial.writer.flush()  # what is queued, before a calibration is fitted from the file
         final = await self._final(phone, trial)
+        await self._revisions_sent(trial)
         self._post_events(phone, final.events)
         meta = trial.writer.meta
         first, last = meta.get("first_t"), meta.get("last_t")
@@ -953,6 +957,40 @@ class Hub:
             log.exception("tracker %s failed on trial %s", trial.tracker_name, trial.trial_id)
             return
         await self._broadcast(phone, trial, socket, output, received)
+        if output.revision is not None:
+            trial.revising = asyncio.create_task(
+                self._revised(phone, trial, socket, output.revision)
+            )
+
+    async def _revised(
+        self,
+        phone: Phone,
+        trial: Trial,
+        socket: WebSocket,
+        revision: asyncio.Future[list[dict[str, Any]]],
+    ) -> None:
+        """The revision a batch's pose went out before (the worker makes it when no batch
+        waits, within a second): its corrections and measurements to the phone and its
+        viewers. They come before any later pose of the trial: the worker sends them first,
+        and the futures of its answers resolve in the order it sent them."""
+        try:
+            events = await revision
+        except TrackingLost:
+            return  # the trial is rebuilt from storage at its next batch
+        except Exception:
+            log.exception("tracker %s failed on trial %s", trial.tracker_name, trial.trial_id)
+            return
+        with contextlib.suppress(Exception):  # the phone may be gone: its viewers are not
+            for message in events:
+                await socket.send_text(encode(message))
+        self._post_events(phone, events)
+
+    async def _revisions_sent(self, trial: Trial) -> None:
+        """Wait until the revision a pose went out before (if any) is sent."""
+        task = trial.revising
+        if task is not None:
+            trial.revising = None
+            await task
 
     async def _broadcast(
         self, phone: Phone, trial: Trial, socket: WebSocket, output: Output, received: float

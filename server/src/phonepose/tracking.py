@@ -25,8 +25,10 @@ import logging
 import multiprocessing
 import os
 import pickle
+import select
 import socket
 import struct
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -88,12 +90,21 @@ class TrialSpec:
 @dataclass
 class Output:
     """What one batch gave: the encoded pose (None before the first pose), the pose's position
-    and the corrections and measurements to send after it, in order."""
+    and the corrections and measurements to send after it, in order.
+
+    A move's end is solved after its pose is sent (:meth:`TrialTracking.track`): ``revising``
+    says a revision follows, and a worker engine gives it as ``revision``, a future of its
+    messages (the in-process engine puts them in ``events``)."""
 
     pose: str | None = None
     position: list[float] | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
     failed: str | None = None  # the tracker raised: the batch is stored, its pose is not sent
+    revising: bool = False
+    revision: asyncio.Future[list[dict[str, Any]]] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:  # a future stays in the process it belongs to
+        return {**self.__dict__, "revision": None}
 
 
 @dataclass
@@ -137,12 +148,17 @@ class TrialTracking:
         rate_hz: float = 0.0,
         received_ms: float = 0.0,
     ) -> Output:
-        """Track a batch; ``seq`` None replays stored samples (no pose, only the revisions)."""
+        """Track a batch; ``seq`` None replays stored samples (no pose, only the revisions).
+
+        Live batches (``seq`` given) come back with the tracker's revisions left for
+        :meth:`revise` when ``revising``: the pose does not wait for a move's solve."""
+        # A replay comes after what is due (live batches may be tracked while it waits).
+        left = self.revise() if seq is None and self.tracker.revision_due else []
         try:
-            update = self.tracker.update(samples)
+            update = self.tracker.update(samples) if seq is None else self.tracker.track(samples)
         except Exception as error:  # a tracker bug must not lose the stream: the data is stored
             log.exception("tracker %s failed on trial %s", self.spec.tracker_name, self.trial_id)
-            return Output(failed=f"{type(error).__name__}: {error}")
+            return Output(events=left, failed=f"{type(error).__name__}: {error}")
         self.times.append(samples.t)
         out = Output()
         poses = self.start_frame.poses(update.poses)
@@ -150,11 +166,22 @@ class TrialTracking:
             out.pose = self._pose(seq, samples, poses, rate_hz, received_ms)
         elif len(poses):
             self.position = poses.position[-1].tolist()
-        out.events = self._revisions(update)
+        out.events = left + self._revisions(update)
+        out.revising = self.tracker.revision_due
         return out
+
+    def revise(self) -> list[dict[str, Any]]:
+        """The corrections and measurements the last live batch left to solve."""
+        try:
+            update = self.tracker.revise()
+        except Exception:  # a tracker bug must not lose the stream: the data is stored
+            log.exception("tracker %s failed on trial %s", self.spec.tracker_name, self.trial_id)
+            return []
+        return self._revisions(update)
 
     def finish(self) -> Final:
         failed = None
+        events = self.revise() if self.tracker.revision_due else []
         try:
             update = self.tracker.finish()
         except Exception as error:  # a tracker bug must not lose the trial: the data is stored
@@ -163,7 +190,7 @@ class TrialTracking:
         if len(update.poses):  # finish() gives no poses; kept for safety
             self.times.append(update.poses.t)
             self.start_frame.poses(update.poses)
-        events = self._revisions(update)
+        events += self._revisions(update)
         return Final(
             events=events,
             result=self._result(),
@@ -367,7 +394,11 @@ class InProcess(Trackers):
         received_ms: float = 0.0,
     ) -> Output:
         tracking = self._trials[trial_id]
-        return tracking.update(_samples(rows), seq=seq, rate_hz=rate_hz, received_ms=received_ms)
+        out = tracking.update(_samples(rows), seq=seq, rate_hz=rate_hz, received_ms=received_ms)
+        if out.revising:  # on the event loop either way: at once, after the pose
+            out.events += tracking.revise()
+            out.revising = False
+        return out
 
     async def finish(self, trial_id: str) -> Final:
         return self._trials.pop(trial_id).finish()
@@ -375,12 +406,23 @@ class InProcess(Trackers):
 
 # The worker side: one loop per process, answering requests in the order they come.
 _OPEN, _UPDATE, _FINISH = "open", "update", "finish"
+# How an answer went: a call's result or error; a revision's messages or error (the revision
+# a live update left, under the update's number).
+_OK, _FAILED, _REVISED, _REVISION_FAILED = "ok", "failed", "revised", "revision_failed"
 WORKER_NICENESS = 5  # how much lower a worker's CPU priority is than the server process's
+# s a revision may wait while batches keep a worker busy (its phone's viewers get the move's
+# correction and measurement that much later; its poses go on meanwhile)
+REVISION_DELAY_S = 1.0
 
 
 def _serve(connection: Connection) -> None:
-    """A worker process: trials by id; requests (id, op, trial_id, args) → (id, ok, value),
-    each answered as soon as it is done (the server sends its requests many to a write)."""
+    """A worker process: trials by id; requests (id, op, trial_id, args) → (id, how, value),
+    each answered as soon as it is done (the server sends its requests many to a write).
+
+    A live update's pose is answered before its revision (a move's solve, milliseconds) is
+    made. Revisions wait until no request does, at most REVISION_DELAY_S, and a trial's is
+    made before its finish, a reopening or a replay. Its messages cover every pose the trial
+    was sent so far, and go out before any later pose of it."""
     channel = socket.socket(fileno=os.dup(connection.fileno()))
     connection.close()
     channel.setblocking(True)
@@ -391,16 +433,55 @@ def _serve(connection: Connection) -> None:
         # goes first, and the trackers take what is left.
         os.nice(WORKER_NICENESS)
     trials: dict[str, TrialTracking] = {}
+    # Trial → (the number of the update whose revision is due, since when), oldest first.
+    later: dict[str, tuple[int, float]] = {}
     received = bytearray()
+
+    def revise(trial_id: str) -> None:
+        number, _ = later.pop(trial_id)
+        tracking = trials.get(trial_id)
+        try:
+            events = tracking.revise() if tracking is not None else []
+            answer: tuple[int, str, Any] = (number, _REVISED, events)
+        except Exception as error:
+            answer = (number, _REVISION_FAILED, f"{type(error).__name__}: {error}")
+        channel.sendall(_frame(answer))
+
     with contextlib.suppress(KeyboardInterrupt, OSError):  # Ctrl-C reaches the process group
-        while chunk := channel.recv(1 << 20):
+        while True:
+            if later:
+                oldest = next(iter(later))
+                overdue = time.monotonic() - later[oldest][1] >= REVISION_DELAY_S
+                if overdue or not _waiting(channel):
+                    revise(oldest)
+                    continue
+            chunk = channel.recv(1 << 20)
+            if not chunk:
+                return
             received += chunk
             for request in _frames(received):
                 if request is None:
                     return
+                number, op, trial_id, args = request
+                live = op == _UPDATE and args[1] is not None
+                if trial_id in later and not live:
+                    revise(trial_id)
                 answer = _answer(trials, request)
-                if answer is not None:  # at once: a pose does not wait for the next batch's
-                    channel.sendall(_frame(answer))
+                if answer is None:
+                    continue
+                value = answer[2]
+                if isinstance(value, Output) and value.revising:
+                    if trial_id in later:
+                        value.revising = False  # the revision due already covers this batch
+                    else:
+                        later[trial_id] = (number, time.monotonic())
+                channel.sendall(_frame(answer))  # at once: a pose does not wait for others
+
+
+def _waiting(channel: socket.socket) -> bool:
+    """Has the server sent anything not read yet?"""
+    readable, _, _ = select.select([channel], [], [], 0)
+    return bool(readable)
 
 
 def _warm_up() -> None:
@@ -414,7 +495,8 @@ def _warm_up() -> None:
             TrialSpec(trial_id="warm-up", phone_id="warm-up", tracker_name=trackers.default_name())
         )
         for start in range(0, len(samples), 6):
-            tracking.update(samples.slice(start, start + 6), seq=start // 6)
+            if tracking.update(samples.slice(start, start + 6), seq=start // 6).revising:
+                tracking.revise()
         tracking.finish()
     except Exception:  # a warm-up that fails costs the first phone time, nothing else
         log.exception("tracker warm-up failed")
@@ -436,9 +518,9 @@ def _answer(trials: dict[str, TrialTracking], request: Any) -> Any:
             value = trials.pop(trial_id).finish()
         else:
             raise ValueError(f"unknown request {op!r}")
-        return (number, True, value)
+        return (number, _OK, value)
     except Exception as error:
-        return (number, False, f"{type(error).__name__}: {error}")
+        return (number, _FAILED, f"{type(error).__name__}: {error}")
 
 
 @contextlib.contextmanager
@@ -561,11 +643,14 @@ class _Worker:
             self._lost()
             return
         self._received += chunk
-        for number, ok, value in _frames(self._received):
+        for number, how, value in _frames(self._received):
             future = self.pending.pop(number, None)
+            if isinstance(value, Output) and value.revising:
+                # Its revision comes in a frame of its own, under the same number.
+                value.revision = self.pending[number] = self._loop.create_future()
             if future is None or future.done():
                 continue
-            if ok:
+            if how in (_OK, _REVISED):
                 future.set_result(value)
             else:
                 future.set_exception(RuntimeError(value))

@@ -12,7 +12,7 @@ from phonepose.core.orientation import FusedOrientation
 from phonepose.core.rest import RestDetector
 from phonepose.core.samples import Recording
 from phonepose.core.trackers import create, default_name
-from phonepose.core.trackers.base import StartFrame, Trajectory, run
+from phonepose.core.trackers.base import StartFrame, Trajectory, TrajectoryBuilder, run
 
 DEFAULT = default_name()
 
@@ -128,6 +128,56 @@ def test_streaming_equals_batch(name: str) -> None:
     np.testing.assert_allclose(live.poses.position, whole.poses.position, atol=1e-9)
     np.testing.assert_allclose(live.poses.orientation, whole.poses.orientation, atol=1e-9)
     assert len(live.segments) == len(whole.segments)
+
+
+@pytest.mark.parametrize(("name", "every"), [("eskf", 1), ("eskf", 7), ("xio", 3), ("seed", 1)])
+def test_tracking_then_revising_builds_what_updating_does(name: str, every: int) -> None:
+    # Live, a batch's poses go out first (track) and a move's solve comes later (revise),
+    # when the server has time: here after `every` batches.
+    recording, calibration = _calibrated("l_shape", 4)
+    gain, bias = calibration.gain, calibration.bias  # type: ignore[attr-defined]
+    updating, tracking = create(name, gain=gain, bias=bias), create(name, gain=gain, bias=bias)
+    by_update, by_track = TrajectoryBuilder(), TrajectoryBuilder()
+    samples, segments, provisional, waited = recording.samples, 0, 0, 0
+    for start in range(0, len(samples), 6):
+        block = samples.slice(start, start + 6)
+        wanted = updating.update(block)
+        by_update.add(wanted)
+        tracked = tracking.track(block)
+        by_track.add(tracked)
+        assert not tracked.corrections and not tracked.segments
+        if not tracking.revision_due:
+            # Nothing left to solve: the same poses as update gives.
+            assert np.array_equal(tracked.poses.position, wanted.poses.position)
+            assert not wanted.corrections
+            continue
+        provisional += not np.array_equal(tracked.poses.position, wanted.poses.position)
+        waited += 1
+        if waited < every:
+            continue
+        with pytest.raises(RuntimeError, match="revise"):
+            tracking.finish()
+        revision = tracking.revise()
+        waited = 0
+        assert not tracking.revision_due and not len(revision.poses) and revision.corrections
+        by_track.add(revision)
+        segments += len(revision.segments)
+    last = tracking.revise()  # what waited at the end
+    by_track.add(last)
+    segments += len(last.segments)
+    by_update.add(updating.finish())
+    by_track.add(tracking.finish())
+    one, other = by_update.build(), by_track.build()
+    for field in ("position", "velocity", "orientation"):
+        assert np.array_equal(getattr(one.poses, field), getattr(other.poses, field))
+    assert [s.displacement.tolist() for s in one.segments] == [
+        s.displacement.tolist() for s in other.segments
+    ]
+    if name == "seed":  # no costly revisions: track is update
+        assert segments == 0
+    else:  # every move was solved after its end's poses went out, which were provisional
+        assert segments == len(recording.metadata["moves"])  # type: ignore[arg-type]
+        assert provisional >= segments
 
 
 def test_hand_held_rests_are_found_and_moves_are_not() -> None:

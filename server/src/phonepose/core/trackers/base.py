@@ -113,6 +113,24 @@ class Tracker(ABC):
         """The trial ended: final corrections and segments, with no new poses."""
         return Update(poses=Poses.empty())
 
+    # Live, a batch's pose goes out before any costly revision its samples call for: the
+    # server calls track(), sends the poses, then revise() when revision_due (before the next
+    # track or finish). The trajectory built from both is the one update() gives; trackers
+    # without costly revisions keep these defaults (track is update).
+
+    def track(self, samples: Samples) -> Update:
+        """The poses of these samples; the revisions they call for may be left to revise()."""
+        return self.update(samples)
+
+    @property
+    def revision_due(self) -> bool:
+        """The last track() left a revision: call revise() before anything else."""
+        return False
+
+    def revise(self) -> Update:
+        """The corrections and segments the last track() left (no poses)."""
+        return Update(poses=Poses.empty())
+
 
 @dataclass
 class Trajectory:

@@ -257,6 +257,10 @@ class StrapdownTracker(Tracker):
         self._tail_state: _Tail | None = None
         # Candidate (with the rest before it) → speed and acceleration the gates test.
         self._gate_figures: dict[tuple[object, ...], tuple[float, float]] = {}
+        # Live (track, then revise): the batches tracked since one had a rest to accept, each
+        # as (its end, its candidate rests, by start), and the first sample they gave poses of.
+        self._pending: list[tuple[int, list[tuple[int, int]], dict[int, int]]] = []
+        self._tracked_from = 0
 
     @property
     def orientation_source(self) -> str:
@@ -339,8 +343,92 @@ class StrapdownTracker(Tracker):
         self._n = n
 
     def update(self, samples: Samples) -> Update:
-        s = self.settings
+        if self._pending:
+            raise RuntimeError("revise() what track() left before updating")
         n_before = self._n
+        self._add(samples)
+        settled = self._settle()
+        assert settled is not None
+        corrections, segments = settled
+        self._tail()
+        return Update(
+            poses=self._poses(samples, n_before),
+            corrections=tuple(corrections),
+            segments=tuple(segments),
+        )
+
+    def track(self, samples: Samples) -> Update:
+        """The poses of these samples before any move they end is solved: what the live path
+        sends at once. :meth:`revise` solves it later (see :attr:`revision_due`); batches
+        tracked meanwhile get provisional poses, and revise settles each as of its own end,
+        as update would have, so the result does not depend on when revise is called."""
+        n_before = self._n
+        self._add(samples)
+        if self._pending:
+            self._candidates()  # this batch's candidate rests, for its settle in revise()
+            self._pending.append((self._n, self._candidate_list or [], self._by_start))
+        elif self._settle(dry=True) is None:  # None: a rest to accept (nothing changed yet)
+            self._pending.append((self._n, self._candidate_list or [], self._by_start))
+            self._tracked_from = n_before
+        self._tail()
+        return Update(poses=self._poses(samples, n_before))
+
+    @property
+    def revision_due(self) -> bool:
+        return bool(self._pending)
+
+    def revise(self) -> Update:
+        """Solve what :meth:`track` left: the corrections and segments that :meth:`update`
+        would have given with those batches' poses. Those poses (provisional) are replaced as
+        well, so the trajectory built from track and revise is the one update gives."""
+        if not self._pending:
+            return Update(poses=Poses.empty())
+        pending, self._pending = self._pending, []
+        corrections: list[Correction] = []
+        segments: list[Segment] = []
+        everything = self._n
+        try:
+            for end, candidates, by_start in pending:
+                # As update would have at the end of that batch: the samples up to it, the
+                # candidate rests its flags gave.
+                self._view(end)
+                self._candidate_list, self._by_start = candidates, by_start
+                settled = self._settle()
+                assert settled is not None
+                corrections += settled[0]
+                segments += settled[1]
+                self._tail()
+        finally:
+            self._view(everything)
+            self._candidate_list = None
+        self._tail()
+        fresh = self._tracked_from
+        if corrections and corrections[-1].start <= fresh:
+            # The last one covers the tracked poses: taken again, with the tail as it is now.
+            corrections[-1] = self._correction_from(corrections[-1].start)
+        else:
+            corrections.append(self._correction_from(fresh))
+        return Update(poses=Poses.empty(), corrections=tuple(corrections), segments=tuple(segments))
+
+    def _view(self, n: int) -> None:
+        """Every per-sample array as its first ``n`` rows (n ≤ the samples stored)."""
+        for name, buffer in self._buffers.items():
+            setattr(self, name, buffer[:n])
+        self._n = n
+
+    def _poses(self, samples: Samples, n_before: int) -> Poses:
+        n = self._n
+        return Poses(
+            t=samples.t.copy(),
+            orientation=self._orientation_world[n_before:n].copy(),
+            position=self._position[n_before:n].copy(),
+            velocity=self._velocity[n_before:n].copy(),
+            rest=self._rest_between(n_before, n),
+        )
+
+    def _add(self, samples: Samples) -> None:
+        """Append a block: its orientation, world-frame force and rest flags."""
+        s = self.settings
         calibrated = (samples.accelerometer - s.bias) @ s.gain.T
         orientation, gyroscope_bias = self._orientation(samples, calibrated)
         rotation = _matrices(orientation)
@@ -367,17 +455,6 @@ class StrapdownTracker(Tracker):
         )
         self._flags = flags
         self._candidate_list = None
-        corrections, segments = self._settle()
-        self._tail()
-        n = self._n
-        poses = Poses(
-            t=samples.t.copy(),
-            orientation=orientation,
-            position=self._position[n_before:n].copy(),
-            velocity=self._velocity[n_before:n].copy(),
-            rest=self._rest_between(n_before, n),
-        )
-        return Update(poses=poses, corrections=tuple(corrections), segments=tuple(segments))
 
     def _rest_between(self, lo: int, hi: int) -> Array:
         """Flags of samples [lo, hi): inside an accepted rest (current extent, trimmed; a rest
@@ -402,7 +479,11 @@ class StrapdownTracker(Tracker):
         """Final poses of the open end: the last rest held, or the last move integrated."""
         if self._t.shape[0] == 0:
             return Update(poses=Poses.empty())
-        corrections, segments = self._settle(final=True)
+        if self._pending:
+            raise RuntimeError("revise() what track() left before finishing")
+        settled = self._settle(final=True)
+        assert settled is not None
+        corrections, segments = settled
         start = self._tail()
         return Update(
             poses=Poses.empty(),
@@ -493,8 +574,12 @@ class StrapdownTracker(Tracker):
         needed = self._t[start] + self.settings.end_window + self.settings.edge_margin
         return bool(self._t[n - 1] >= needed)
 
-    def _settle(self, final: bool = False) -> tuple[list[Correction], list[Segment]]:
-        """Accept the rests the samples now confirm and solve the move before each."""
+    def _settle(
+        self, final: bool = False, *, dry: bool = False
+    ) -> tuple[list[Correction], list[Segment]] | None:
+        """Accept the rests the samples now confirm and solve the move before each.
+
+        ``dry``: change nothing, only tell whether there is anything to accept (None if so)."""
         corrections: list[Correction] = []
         segments: list[Segment] = []
         candidates = self._candidates()
@@ -508,6 +593,8 @@ class StrapdownTracker(Tracker):
                 if first[1] < n:
                     return corrections, segments
                 return corrections, segments
+            if dry:
+                return None
             self._accepted.append(first[0])
             self._orientation_final[first[0]] = self._orientation_world[first[0]]
             if first[0] > 0:
@@ -527,6 +614,8 @@ class StrapdownTracker(Tracker):
                 break
             if self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move:
                 # Too short to be a move (a twitch): the rest goes on, nothing moved.
+                if dry:
+                    return None
                 base = self._position[last_start].copy()
                 self._hold(last_start, n, base)
                 self._orientation_final[last_start:n] = self._orientation_final[last_start]
@@ -535,6 +624,8 @@ class StrapdownTracker(Tracker):
                 self._orientation_final[candidate[0]] = self._orientation_final[last_start]
                 last_start, last = candidate[0], candidate
                 continue
+            if dry:
+                return None
             segments.append(self._solve(self._trim(*last), self._trim(*candidate), last_start))
             if self._refined_start is not None:
                 self._begin[candidate[0]] = self._refined_start
