@@ -786,9 +786,9 @@ class WorkerPool(Trackers):
 
 def default_workers() -> int:
     """One tracker worker per core beyond the one the server's own process uses, and at least
-    two on two cores (a move's end is smoothed in one long step: with two workers, the other
-    phones' batches need not wait behind it); 0 on one core (the trackers then run in the
-    server's process)."""
+    two on two cores (at 100 phones one worker took less CPU per batch but gave no better
+    latency, and its one core caps the phones a server takes); 0 on one core (the trackers then
+    run in the server's process)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = cores or 1
     return 0 if cores < 2 else max(2, cores - 1)
