@@ -839,7 +839,7 @@ class Hub:
         stopped: dict[str, Any] = {
             "type": "trial_stopped",
             "trial_id": trial.trial_id,
-            "samples": trial.samples,
+            "samples": trial.writer.samples,  # stored (not a refused write)
             "duration_s": duration,
             "kind": trial.kind,
         }
@@ -864,7 +864,7 @@ class Hub:
             )
         except ArchiveError as error:
             log.error("trial %s: %s", trial.trial_id, error)
-        log.info("trial %s %s: %d samples", trial.trial_id, status, trial.samples)
+        log.info("trial %s %s: %d samples", trial.trial_id, status, trial.writer.samples)
         return stopped
 
     async def _stop_trial(self, phone: Phone) -> None:
