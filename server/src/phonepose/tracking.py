@@ -436,6 +436,8 @@ def _serve(connection: Connection) -> None:
     # Trial → (the number of the update whose revision is due, since when), oldest first.
     later: dict[str, tuple[int, float]] = {}
     received = bytearray()
+    poller = select.poll()
+    poller.register(channel, select.POLLIN)
 
     def revise(trial_id: str) -> None:
         number, _ = later.pop(trial_id)
@@ -452,7 +454,7 @@ def _serve(connection: Connection) -> None:
             if later:
                 oldest = next(iter(later))
                 overdue = time.monotonic() - later[oldest][1] >= REVISION_DELAY_S
-                if overdue or not _waiting(channel):
+                if overdue or not _waiting(poller):
                     revise(oldest)
                     continue
             chunk = channel.recv(1 << 20)
@@ -478,10 +480,9 @@ def _serve(connection: Connection) -> None:
                 channel.sendall(_frame(answer))  # at once: a pose does not wait for others
 
 
-def _waiting(channel: socket.socket) -> bool:
-    """Has the server sent anything not read yet?"""
-    readable, _, _ = select.select([channel], [], [], 0)
-    return bool(readable)
+def _waiting(poller: select.poll) -> bool:
+    """Has the server sent anything not read yet (or closed the channel)?"""
+    return bool(poller.poll(0))
 
 
 def _warm_up() -> None:
