@@ -114,9 +114,10 @@ class Tracker(ABC):
         return Update(poses=Poses.empty())
 
     # Live, a batch's pose goes out before any costly revision its samples call for: the
-    # server calls track(), sends the poses, then revise() when revision_due (before the next
-    # track or finish). The trajectory built from both is the one update() gives; trackers
-    # without costly revisions keep these defaults (track is update).
+    # server calls track(), sends the poses, and calls revise() once revision_due, when it has
+    # time (more track() calls may come first; update() and finish() may not). The trajectory
+    # built from them is the one update() gives; trackers without costly revisions keep these
+    # defaults (track is update).
 
     def track(self, samples: Samples) -> Update:
         """The poses of these samples; the revisions they call for may be left to revise()."""
@@ -124,11 +125,12 @@ class Tracker(ABC):
 
     @property
     def revision_due(self) -> bool:
-        """The last track() left a revision: call revise() before anything else."""
+        """A track() left a revision: revise() before update() or finish()."""
         return False
 
     def revise(self) -> Update:
-        """The corrections and segments the last track() left (no poses)."""
+        """The corrections and segments the track() calls since the last revise() left, and
+        corrections of the poses they gave (no poses)."""
         return Update(poses=Poses.empty())
 
 
