@@ -45,7 +45,8 @@ def _record(client: TestClient, device_id: str, pair: str | None) -> tuple[str, 
             hello["pair"] = pair
         phone.send_json(hello)
         welcome = _until(phone, "welcome")
-        phone.send_json({"type": "trial_start"})
+        truth = {"kind": "distance", "distance_m": 0.3}  # so that the report takes it
+        phone.send_json({"type": "trial_start", "truth": truth})
         trial_id: str = _until(phone, "trial_started")["trial_id"]
         samples = [{"t": 1.0 + k / 60, "a": [0.0, 0.0, GRAVITY]} for k in range(6)]
         phone.send_json({"type": "batch", "seq": 0, "samples": samples})
@@ -85,7 +86,16 @@ def test_trial_data_needs_the_key_or_a_pairing(client: TestClient) -> None:
         assert [p["phone_id"] for p in phones] == ["paired-phone"]
         every = client.get(f"/api/phones?key={KEY}").json()["phones"]
         assert sorted(p["phone_id"] for p in every) == ["other-phone", "paired-phone"]
-    assert client.get(f"/api/report?token={token}").status_code == 403
+    # The report: a paired viewer's covers its phone's trials only, the key's every trial.
+    reported = client.get(f"/api/report?token={token}&trackers=seed")
+    assert reported.status_code == 200, reported.text
+    assert reported.json()["trial_ids"] == [mine]
+    every_report = client.get(f"/api/report?key={KEY}&trackers=seed").json()
+    assert sorted(every_report["trial_ids"]) == sorted([mine, other])
+    assert client.get(f"/api/report?ids={other}&token={token}").status_code == 404
+    assert client.get(f"/api/report.csv?ids={other}&token={token}").status_code == 404
+    assert client.get(f"/api/report.html?ids={mine}&token={token}").status_code == 200
+    assert client.get("/api/report").status_code == 403
     csv = client.get(f"/api/trials/{mine}/trial.csv?key={KEY}").content
     assert client.post(f"/api/trials/import?token={token}", content=csv).status_code == 403
     assert client.post(f"/api/trials/import?key={KEY}", content=csv).status_code == 201

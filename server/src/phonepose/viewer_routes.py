@@ -2,6 +2,8 @@
 
 - ``GET /api/report?q=&ids=&trackers=`` → the report (``report.build_report``) as JSON;
   ``/api/report.csv`` and ``/api/report.html`` the same report as a CSV file and an HTML page.
+  The access key reports on every trial, a paired viewer's token on its phones' trials only (a
+  trial id of another phone is answered as if it did not exist).
 - ``GET /api/pair/qr.svg?data=TEXT`` → a QR code of TEXT (the phone URL with ``?pair=``) as SVG.
 - ``GET /api/trials/{id}/truth`` → the true trajectory of a trial that has one, in its start
   frame (as ``bench`` compares it with a run), for the trial page's compare views.
@@ -25,13 +27,6 @@ from phonepose.report import (
     truth_trajectory,
 )
 from phonepose.security import Access, AccessDependency, require_access
-
-
-def require_everything(access: AccessDependency) -> None:
-    """The report reads every matching trial: the access key, not a viewer's pairing."""
-    if not access.everything:
-        raise HTTPException(status_code=403, detail="the report needs the access key (?key=)")
-
 
 router = APIRouter()
 
@@ -74,7 +69,7 @@ def _report(request: Request, access: Access, q: str, ids: str, trackers: str) -
         raise HTTPException(status_code=404, detail=str(error)) from None
 
 
-@router.get("/api/report", dependencies=[Depends(require_everything)])
+@router.get("/api/report")
 def report_json(
     request: Request,
     access: AccessDependency,
@@ -88,7 +83,7 @@ def report_json(
     return _report(request, access, q, ids, trackers)
 
 
-@router.get("/api/report.csv", dependencies=[Depends(require_everything)])
+@router.get("/api/report.csv")
 def report_as_csv(
     request: Request,
     access: AccessDependency,
@@ -104,7 +99,7 @@ def report_as_csv(
     )
 
 
-@router.get("/api/report.html", dependencies=[Depends(require_everything)])
+@router.get("/api/report.html")
 def report_as_html(
     request: Request,
     access: AccessDependency,
