@@ -349,13 +349,9 @@ class TrialWriter:
             return
         self._write_pending()
         try:
-            if self._descriptor is None:
-                self._descriptor = os.open(
-                    self.folder / SAMPLES, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644
-                )
-            _write_all(self._descriptor, line + b"\n")
-            if sync:
-                os.fsync(self._descriptor)
+            descriptor = self._samples_file()
+            _write_all(descriptor, line + b"\n")
+            os.fsync(descriptor)
         except OSError as error:
             self._cut_back()
             raise ArchiveError(_storage_message("could not store the batch", error)) from error
@@ -403,6 +399,14 @@ class TrialWriter:
         self.meta.update(json_safe(fields))
         self._save()
 
+    def _samples_file(self) -> int:
+        """The samples file's descriptor, opened for appending on first use."""
+        if self._descriptor is None:
+            self._descriptor = os.open(
+                self.folder / SAMPLES, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644
+            )
+        return self._descriptor
+
     def _write_pending(self) -> None:
         """Write the queued batches (in one write); ArchiveError if the disk refuses: then
         none of them is in the file, and the metadata is back at the last batch that is."""
@@ -412,11 +416,7 @@ class TrialWriter:
             return
         data = b"".join(line for line, _, _, _ in pending)
         try:
-            if self._descriptor is None:
-                self._descriptor = os.open(
-                    self.folder / SAMPLES, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644
-                )
-            _write_all(self._descriptor, data)
+            _write_all(self._samples_file(), data)
         except OSError as error:
             self._cut_back()
             with self._lock:

@@ -1144,8 +1144,7 @@ class Hub:
     def latency(self, since_ms: float = 0.0) -> dict[str, Any]:
         """Arrival → broadcast of the batches that arrived since ``since_ms`` (server clock)."""
         values = [ms for arrived, ms in self.broadcasts if arrived >= since_ms]
-        figures: dict[str, Any] = {"batches": len(values), "tracker_workers": 0}
-        figures["tracker_workers"] = self.tracking.workers
+        figures: dict[str, Any] = {"batches": len(values), "tracker_workers": self.tracking.workers}
         if values:
             ordered = sorted(values)
             for q in (50, 90, 99, 99.9):
