@@ -229,7 +229,7 @@ async def _one(
     start_at: float,
     seconds: float,
     phase: float,
-    ramp: float,
+    window: float,
     ready: asyncio.Event,
 ) -> None:
     ws_url = base_url.replace("http://", "ws://")
@@ -260,10 +260,9 @@ async def _one(
             watching = asyncio.create_task(_viewer_loop(viewer, run, stop_viewer))
             loop = asyncio.get_running_loop()
             # Wall clock → loop clock; the phone joins at start_at + phase, every phone streams
-            # until the measured window (after the last has joined and warmed up) ends.
+            # until the measured window (from `window`, wall clock) ends.
             offset = loop.time() - time.time()
             begin = start_at + phase + offset
-            window = start_at + ramp + WARM_UP_S
             end = window + seconds + offset
             run.warm_until_ms = window * 1000.0
             run.begin_s = start_at + phase
@@ -292,6 +291,12 @@ async def _one(
             for task in (receiving, watching):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await task
+
+
+def _measured_from(start_at: float, lockstep: bool) -> float:
+    """Wall clock the figures start at: every phone has joined (over RAMP_S, at once in
+    lockstep) and streamed WARM_UP_S."""
+    return start_at + (0.0 if lockstep else RAMP_S) + WARM_UP_S
 
 
 def _phase(index: int, n: int, lockstep: bool) -> float:
@@ -324,6 +329,7 @@ async def _drive(
     settle_gc()
     runs = [PhoneRun(index=i, phone_id=f"bench-{i:04d}") for i in indices]
     readies = [asyncio.Event() for _ in runs]
+    window = _measured_from(start_at, lockstep)
     tasks = [
         asyncio.create_task(
             _one(
@@ -337,14 +343,13 @@ async def _drive(
                 # Joined one after another over the ramp; in lockstep, spread only over one
                 # batch interval (the same motion within the same 100 ms).
                 _phase(run.index, n, lockstep),
-                0.0 if lockstep else RAMP_S,
+                window,
                 ready,
             )
         )
         for run, ready in zip(runs, readies, strict=True)
     ]
     marks: list[float] = []
-    window = start_at + (0.0 if lockstep else RAMP_S) + WARM_UP_S
 
     async def mark() -> None:
         await asyncio.sleep(max(0.0, window - time.time()))
@@ -565,7 +570,7 @@ def run(
             streams = 1 if lockstep else min(STREAMS, phones)
             setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03 + STREAM_SETUP_S * streams)
             start_at = time.time() + setup_s + (1.5 if count > 1 else 0.0)
-            window_at = start_at + (0.0 if lockstep else RAMP_S) + WARM_UP_S  # figures from here
+            window_at = _measured_from(start_at, lockstep)
             jobs = [
                 {
                     "indices": share,
