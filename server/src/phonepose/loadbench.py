@@ -24,7 +24,9 @@ What it measures, over the streaming time after a warm-up:
   error or close from the server (``phones_requested`` is N).
 
 The load generator runs on the same cores as the server; ``client_cpu_percent`` says how much
-it took. Above 100 phones it is split over several processes so that it is not the bottleneck.
+it took. Its connections are :mod:`phonepose.wsclient`'s, which hand each message to a callback
+as it is parsed (a general client library took half again as much CPU, all of it the server's
+to lose). Above 100 phones it is split over several processes so that it is not the bottleneck.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import functools
 import json
 import math
 import multiprocessing
@@ -44,7 +47,8 @@ import sys
 import tempfile
 import time
 import urllib.request
-from collections import Counter
+from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,6 +56,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from phonepose import wsclient
 from phonepose.runtime import run as fast_loop
 from phonepose.runtime import settle_gc
 
@@ -157,67 +162,98 @@ class PhoneRun:
     warm_until_ms: float = 0.0
 
 
-async def _receive_type(ws: Any, kind: str, timeout: float) -> dict[str, Any]:
-    async def wait() -> dict[str, Any]:
-        while True:
-            message: dict[str, Any] = orjson.loads(await ws.recv())
+class _Inbox:
+    """What one connection receives, each message parsed on arrival (with the time it came):
+    during set-up kept until :meth:`expect` asks for its type, then given to ``handle``."""
+
+    def __init__(self) -> None:
+        self.handle: Callable[[dict[str, Any], float], None] | None = None
+        self.connection: wsclient.Connection | None = None
+        self._kept: deque[dict[str, Any]] = deque()
+        self._waiting: tuple[str, asyncio.Future[dict[str, Any]]] | None = None
+
+    def __call__(self, data: bytes) -> None:
+        now = _now_ms()
+        message: dict[str, Any] = orjson.loads(data)
+        if self.handle is not None:
+            self.handle(message, now)
+            return
+        self._kept.append(message)
+        if self._waiting is not None:
+            self._take()
+
+    async def expect(self, kind: str, timeout: float) -> dict[str, Any]:
+        """The next message of this type (an error message instead raises)."""
+        assert self.connection is not None
+        future: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        self._waiting = (kind, future)
+        self._take()
+        closed = self.connection.closed
+        waits: set[asyncio.Future[Any]] = {future, closed}
+        try:
+            await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            self._waiting = None
+        if future.done():
+            return future.result()
+        if closed.done():
+            code, reason = closed.result()
+            raise RuntimeError(f"server closed the connection ({code} {reason}) before {kind}")
+        raise TimeoutError(f"no {kind} within {timeout:g} s")
+
+    def _take(self) -> None:
+        assert self._waiting is not None
+        kind, future = self._waiting
+        while self._kept and not future.done():
+            message = self._kept.popleft()
             if message.get("type") == kind:
-                return message
-            if message.get("type") == "error":
-                raise RuntimeError(f"server refused: {message}")
-
-    return await asyncio.wait_for(wait(), timeout)
+                future.set_result(message)
+            elif message.get("type") == "error":
+                future.set_exception(RuntimeError(f"server refused: {message}"))
 
 
-def _connect(url: str) -> Any:
-    from websockets.asyncio.client import connect
-
-    # No proxy (loopback only), no keepalive pings: a browser sends none either.
-    return connect(url, proxy=None, ping_interval=None, open_timeout=SETUP_TIMEOUT_S)
-
-
-async def _viewer_loop(ws: Any, run: PhoneRun, stop: asyncio.Event) -> None:
-    with contextlib.suppress(Exception):
-        async for text in ws:
-            now = _now_ms()
-            message = orjson.loads(text)
-            if message.get("type") != "pose" or message.get("phone_id") != run.phone_id:
-                continue
-            run.viewer_poses += 1
-            sent = run.send_ms.get(message["seq"])
-            if sent is None or sent < run.warm_until_ms:
-                continue
-            run.viewer_ms.append(now - message["server_ms"])
-            run.end_to_end_ms.append(now - sent)
-            if stop.is_set():
-                return
+async def _open(url: str) -> tuple[wsclient.Connection, _Inbox]:
+    inbox = _Inbox()
+    # No keepalive pings (a browser sends none either), no extensions.
+    inbox.connection = await wsclient.connect(url, inbox, SETUP_TIMEOUT_S)
+    return inbox.connection, inbox
 
 
-async def _phone_loop(ws: Any, run: PhoneRun, stopped: asyncio.Event) -> None:
-    try:
-        async for text in ws:
-            now = _now_ms()
-            message = orjson.loads(text)
-            kind = message.get("type")
-            if kind == "ack":
-                run.acked = max(run.acked, int(message["samples"]))
-                run.acked_seq = max(run.acked_seq, int(message["seq"]))
-                run.last_ack_s = now / 1000.0
-            elif kind == "pose":
-                sent = run.send_ms.get(message["seq"])
-                if sent is not None and sent >= run.warm_until_ms:
-                    run.broadcast_ms.append(now - message["server_ms"])
-            elif kind == "error":
-                run.errors[str(message.get("code"))] += 1
-            elif kind == "trial_stopped":
-                run.stopped_samples = int(message.get("samples", 0))
-                stopped.set()
-    except Exception as error:
-        code = getattr(getattr(error, "rcvd", None), "code", None)
-        if code not in (None, 1000):
-            run.closed_by_server = f"{code} {getattr(error.rcvd, 'reason', '')}".strip()  # type: ignore[attr-defined]
-    finally:
+def _viewer_message(run: PhoneRun, message: dict[str, Any], now: float) -> None:
+    if message.get("type") != "pose" or message.get("phone_id") != run.phone_id:
+        return
+    run.viewer_poses += 1
+    sent = run.send_ms.get(message["seq"])
+    if sent is None or sent < run.warm_until_ms:
+        return
+    run.viewer_ms.append(now - message["server_ms"])
+    run.end_to_end_ms.append(now - sent)
+
+
+def _phone_message(
+    run: PhoneRun, stopped: asyncio.Event, message: dict[str, Any], now: float
+) -> None:
+    kind = message.get("type")
+    if kind == "ack":
+        run.acked = max(run.acked, int(message["samples"]))
+        run.acked_seq = max(run.acked_seq, int(message["seq"]))
+        run.last_ack_s = now / 1000.0
+    elif kind == "pose":
+        sent = run.send_ms.get(message["seq"])
+        if sent is not None and sent >= run.warm_until_ms:
+            run.broadcast_ms.append(now - message["server_ms"])
+    elif kind == "error":
+        run.errors[str(message.get("code"))] += 1
+    elif kind == "trial_stopped":
+        run.stopped_samples = int(message.get("samples", 0))
         stopped.set()
+
+
+def _phone_closed(run: PhoneRun, stopped: asyncio.Event, code: int, reason: str) -> None:
+    """The phone's connection ended: a close from the server other than normal is counted."""
+    if code not in (1000, wsclient.ABNORMAL_CLOSURE):
+        run.closed_by_server = f"{code} {reason}".strip()
+    stopped.set()
 
 
 async def _one(
@@ -234,63 +270,87 @@ async def _one(
 ) -> None:
     ws_url = base_url.replace("http://", "ws://")
     query = f"?key={key}" if key else ""
-    async with _connect(f"{ws_url}/ws/viewer{query}") as viewer:
-        welcome = await _receive_type(viewer, "viewer_welcome", SETUP_TIMEOUT_S)
-        async with _connect(f"{ws_url}/ws/phone") as phone:
-            hello = {
-                "type": "hello",
-                "protocol": 1,
-                "device_id": run.phone_id,
-                "user_agent": "phonepose bench load",
-                "label": f"bench {run.index}",
-                "pair": welcome["pair_code"],
-            }
-            await phone.send(_wire(hello))
-            await _receive_type(phone, "welcome", SETUP_TIMEOUT_S)
-            await viewer.send(_wire({"type": "watch", "phone_ids": [run.phone_id]}))
-            start = {"type": "trial_start", "name": f"bench load {run.index}", "kind": "trial"}
-            await phone.send(_wire(start))
-            run.trial_id = (await _receive_type(phone, "trial_started", SETUP_TIMEOUT_S))[
-                "trial_id"
-            ]
-            ready.set()
-            stopped = asyncio.Event()
-            stop_viewer = asyncio.Event()
-            receiving = asyncio.create_task(_phone_loop(phone, run, stopped))
-            watching = asyncio.create_task(_viewer_loop(viewer, run, stop_viewer))
-            loop = asyncio.get_running_loop()
-            # Wall clock → loop clock; the phone joins at start_at + phase, every phone streams
-            # until the measured window (from `window`, wall clock) ends.
-            offset = loop.time() - time.time()
-            begin = start_at + phase + offset
-            end = window + seconds + offset
-            run.warm_until_ms = window * 1000.0
-            run.begin_s = start_at + phase
-            await asyncio.sleep(max(0.0, begin - loop.time()))
-            seq = 0
-            tick = begin
-            while tick < end and not stopped.is_set():
-                samples = stream.batch(seq, stream.starts[trajectory])
-                run.send_ms[seq] = _now_ms()
-                await phone.send(_wire({"type": "batch", "seq": seq, "samples": samples}))
-                run.sent += len(samples)
-                run.batches_sent += 1
-                seq += 1
-                tick += BATCH_INTERVAL_S
-                await asyncio.sleep(max(0.0, tick - loop.time()))
-            deadline = loop.time() + DRAIN_TIMEOUT_S
-            while run.acked_seq < seq - 1 and loop.time() < deadline and not stopped.is_set():
-                await asyncio.sleep(0.05)
-            if not stopped.is_set():
-                await phone.send(_wire({"type": "trial_stop"}))
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stopped.wait(), DRAIN_TIMEOUT_S)
-            stop_viewer.set()
-            receiving.cancel()
-            watching.cancel()
-            for task in (receiving, watching):
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
+    viewer, viewer_inbox = await _open(f"{ws_url}/ws/viewer{query}")
+    try:
+        welcome = await viewer_inbox.expect("viewer_welcome", SETUP_TIMEOUT_S)
+        phone, phone_inbox = await _open(f"{ws_url}/ws/phone")
+        try:
+            await _stream(
+                run, phone, phone_inbox, viewer, viewer_inbox, welcome, stream, trajectory,
+                start_at, seconds, phase, window, ready,
+            )  # fmt: skip
+        finally:
+            await phone.close()
+    finally:
+        await viewer.close()
+
+
+async def _stream(
+    run: PhoneRun,
+    phone: wsclient.Connection,
+    phone_inbox: _Inbox,
+    viewer: wsclient.Connection,
+    viewer_inbox: _Inbox,
+    welcome: dict[str, Any],
+    stream: Stream,
+    trajectory: int,
+    start_at: float,
+    seconds: float,
+    phase: float,
+    window: float,
+    ready: asyncio.Event,
+) -> None:
+    hello = {
+        "type": "hello",
+        "protocol": 1,
+        "device_id": run.phone_id,
+        "user_agent": "phonepose bench load",
+        "label": f"bench {run.index}",
+        "pair": welcome["pair_code"],
+    }
+    phone.send(_wire(hello))
+    await phone_inbox.expect("welcome", SETUP_TIMEOUT_S)
+    viewer.send(_wire({"type": "watch", "phone_ids": [run.phone_id]}))
+    phone.send(_wire({"type": "trial_start", "name": f"bench load {run.index}", "kind": "trial"}))
+    run.trial_id = (await phone_inbox.expect("trial_started", SETUP_TIMEOUT_S))["trial_id"]
+    ready.set()
+    stopped = asyncio.Event()
+    # From here each message is handled as it arrives (no task per connection).
+    phone_inbox.handle = functools.partial(_phone_message, run, stopped)
+    viewer_inbox.handle = functools.partial(_viewer_message, run)
+    phone.closed.add_done_callback(lambda done: _phone_closed(run, stopped, *done.result()))
+    loop = asyncio.get_running_loop()
+    # Wall clock → loop clock; the phone joins at start_at + phase, every phone streams until
+    # the measured window (from `window`, wall clock) ends.
+    offset = loop.time() - time.time()
+    begin = start_at + phase + offset
+    end = window + seconds + offset
+    run.warm_until_ms = window * 1000.0
+    run.begin_s = start_at + phase
+    await asyncio.sleep(max(0.0, begin - loop.time()))
+    seq = 0
+    tick = begin
+    while tick < end and not stopped.is_set():
+        samples = stream.batch(seq, stream.starts[trajectory])
+        run.send_ms[seq] = _now_ms()
+        phone.send(_wire({"type": "batch", "seq": seq, "samples": samples}))
+        run.sent += len(samples)
+        run.batches_sent += 1
+        seq += 1
+        tick += BATCH_INTERVAL_S
+        await asyncio.sleep(max(0.0, tick - loop.time()))
+    deadline = loop.time() + DRAIN_TIMEOUT_S
+    while run.acked_seq < seq - 1 and loop.time() < deadline and not stopped.is_set():
+        await asyncio.sleep(0.05)
+    if not stopped.is_set():
+        phone.send(_wire({"type": "trial_stop"}))
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stopped.wait(), DRAIN_TIMEOUT_S)
+    viewer_inbox.handle = _ignore  # the viewer's figures end with its phone's trial
+
+
+def _ignore(message: dict[str, Any], now: float) -> None:
+    pass
 
 
 def _measured_from(start_at: float, lockstep: bool) -> float:
