@@ -7,6 +7,7 @@ import asyncio
 import json
 import os
 import signal
+import socket
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -22,6 +23,7 @@ from phonepose.app import create_app
 from phonepose.core.simulate import simulate
 from phonepose.live import Hub, Viewer
 from phonepose.settings import Settings
+from phonepose import tracking
 from phonepose.tracking import TrialSpec, TrialTracking, WorkerPool, samples_from_rows
 
 
@@ -261,3 +263,32 @@ def test_a_viewer_that_fell_behind_gets_one_pose_with_every_point() -> None:
     viewer.post_pose("p", "t", "{}")
     viewer.post_pose("p", "t2", '{"trial_id":"t2"}')
     assert viewer._take_pose("p") == '{"trial_id":"t2"}'
+
+
+@pytest.mark.parametrize("cut", [1, 3, 4, 5, 1000, 70_000])
+def test_the_worker_channel_reads_frames_whatever_the_reads_cut_them_into(cut: int) -> None:
+    """Frames of every size (one larger than the reader's first buffer) come out whole and in
+    order, however the socket splits the bytes; the bytes read are reused, not kept."""
+    values: list[Any] = [
+        None,
+        (1, "ok", "x" * 10),
+        (2, "update", "t", list(range(30_000))),  # about 100 kB pickled
+        *[(n, "ok", {"seq": n}) for n in range(3, 200)],
+    ]
+    data = b"".join(tracking._frame(v) for v in values)
+    ours, theirs = socket.socketpair()
+    reader = tracking._FrameReader()
+    got: list[Any] = []
+    with ours, theirs:
+        for at in range(0, len(data), cut):
+            theirs.sendall(data[at : at + cut])
+            while len(got) < len(values):
+                ours.setblocking(False)
+                try:
+                    if not reader.receive(ours):
+                        break
+                except BlockingIOError:
+                    break
+                got.extend(reader.frames())
+    assert got == values
+    assert reader._start == reader._end == 0  # everything read: the buffer starts over

@@ -435,7 +435,7 @@ def _serve(connection: Connection) -> None:
     trials: dict[str, TrialTracking] = {}
     # Trial → (the number of the update whose revision is due, since when), oldest first.
     later: dict[str, tuple[int, float]] = {}
-    received = bytearray()
+    reader = _FrameReader()
     poller = select.poll()
     poller.register(channel, select.POLLIN)
 
@@ -457,11 +457,9 @@ def _serve(connection: Connection) -> None:
                 if overdue or not _waiting(poller):
                     revise(oldest)
                     continue
-            chunk = channel.recv(1 << 20)
-            if not chunk:
+            if not reader.receive(channel):
                 return
-            received += chunk
-            for request in _frames(received):
+            for request in reader.frames():
                 if request is None:
                     return
                 number, op, trial_id, args = request
@@ -552,16 +550,53 @@ def _frame(value: Any) -> bytes:
     return _HEADER.pack(len(payload)) + payload
 
 
-def _frames(buffer: bytearray) -> Iterator[Any]:
-    """The complete frames at the start of ``buffer``, unpickled, removed from it as read."""
-    while len(buffer) >= _HEADER.size:
-        (length,) = _HEADER.unpack_from(buffer)
-        end = _HEADER.size + length
-        if len(buffer) < end:
-            return
-        value = pickle.loads(buffer[_HEADER.size : end])
-        del buffer[:end]
-        yield value
+class _FrameReader:
+    """Frames from a socket: received into one buffer kept between reads (a fresh buffer per
+    read costs more than the read), each complete frame unpickled where it lies, and the bytes
+    read dropped once per read, not once per frame."""
+
+    def __init__(self) -> None:
+        self._buffer = bytearray(1 << 16)
+        self._start = 0  # the first byte not yet read as a frame
+        self._end = 0  # the end of the bytes received
+
+    def receive(self, channel: socket.socket) -> int:
+        """Read what the socket has (blocking or not, as the socket is); 0 when it closed."""
+        if self._end == len(self._buffer):
+            self._make_room(len(self._buffer))
+        with memoryview(self._buffer) as view:
+            received = channel.recv_into(view[self._end :])
+        self._end += received
+        return received
+
+    def frames(self) -> Iterator[Any]:
+        """The complete frames received, unpickled, in order."""
+        buffer = self._buffer
+        while self._end - self._start >= _HEADER.size:
+            (length,) = _HEADER.unpack_from(buffer, self._start)
+            stop = self._start + _HEADER.size + length
+            if stop > self._end:
+                if stop - self._start > len(buffer):  # a frame larger than the buffer
+                    self._make_room(stop - self._start)
+                return
+            with memoryview(buffer) as view:
+                value = pickle.loads(view[self._start + _HEADER.size : stop])
+            self._start = stop
+            yield value
+        if self._start == self._end:
+            self._start = self._end = 0
+
+    def _make_room(self, needed: int) -> None:
+        """Move the unread bytes to the front, growing the buffer to hold ``needed`` bytes and
+        more to come."""
+        unread = self._buffer[self._start : self._end]
+        size = len(self._buffer)
+        while size < needed or size - len(unread) < size // 4:
+            size *= 2
+        if size != len(self._buffer):
+            self._buffer = bytearray(size)
+        self._buffer[: len(unread)] = unread
+        self._start, self._end = 0, len(unread)
 
 
 class _Worker:
@@ -581,7 +616,7 @@ class _Worker:
         child.close()
         ours.setblocking(False)
         self._socket = ours
-        self._received = bytearray()
+        self._reader = _FrameReader()
         self._unsent = bytearray()
         self._flush_soon = False  # a flush is scheduled
         self._writing = False  # waiting for the socket to take the rest
@@ -635,16 +670,15 @@ class _Worker:
 
     def _readable(self) -> None:
         try:
-            chunk = self._socket.recv(1 << 20)
+            received = self._reader.receive(self._socket)
         except BlockingIOError:
             return
         except OSError:
-            chunk = b""
-        if not chunk:
+            received = 0
+        if not received:
             self._lost()
             return
-        self._received += chunk
-        for number, how, value in _frames(self._received):
+        for number, how, value in self._reader.frames():
             future = self.pending.pop(number, None)
             if isinstance(value, Output) and value.revising:
                 # Its revision comes in a frame of its own, under the same number.
