@@ -19,11 +19,11 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketTestSession
 
+from phonepose import tracking
 from phonepose.app import create_app
 from phonepose.core.simulate import simulate
 from phonepose.live import Hub, Viewer
 from phonepose.settings import Settings
-from phonepose import tracking
 from phonepose.tracking import TrialSpec, TrialTracking, WorkerPool, samples_from_rows
 
 
