@@ -223,7 +223,7 @@ class TrialTracking:
     ) -> str:
         n = len(poses)
         # Gravity-free acceleration in the start frame, for the plots (raw readings).
-        force = quat.rotate(poses.orientation, samples.accelerometer[:n])
+        force = quat.rotate_each(poses.orientation, samples.accelerometer[:n])
         force[:, 2] -= GRAVITY
         position = np.round(poses.position, 5)
         t = np.round(poses.t, 4)

@@ -63,6 +63,41 @@ def rotate(q: Array, v: Array) -> Array:
     return v + 2.0 * w * uv + 2.0 * _cross(u, uv)
 
 
+def _quadratic_form() -> Array:
+    """C with R[i, j] = Σ_kl C[k, l, i, j] q_k q_l for a unit quaternion q = (w, x, y, z), as
+    (16, 9): a rotation matrix is then one product of q's outer product with C."""
+    c = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+    terms = {
+        (0, 0): [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)],
+        (0, 1): [(2, x, y), (-2, w, z)],
+        (0, 2): [(2, x, z), (2, w, y)],
+        (1, 0): [(2, x, y), (2, w, z)],
+        (1, 1): [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)],
+        (1, 2): [(2, y, z), (-2, w, x)],
+        (2, 0): [(2, x, z), (-2, w, y)],
+        (2, 1): [(2, y, z), (2, w, x)],
+        (2, 2): [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)],
+    }
+    for (i, j), products in terms.items():
+        for coefficient, k, m in products:
+            c[k, m, i, j] += coefficient
+    return c.reshape(16, 9)
+
+
+_QUADRATIC_FORM = _quadratic_form()
+
+
+def rotate_each(q: Array, v: Array) -> Array:
+    """Rotate v[k] by q[k] for n unit quaternions (n, 4) and vectors (n, 3): :func:`rotate`
+    to rounding (1e-15 relative), in three array operations instead of a dozen, for the few
+    samples of a live batch."""
+    n = q.shape[0]
+    rotation = ((q[:, :, None] * q[:, None, :]).reshape(n, 16) @ _QUADRATIC_FORM).reshape(n, 3, 3)
+    out: Array = (rotation @ v[:, :, None])[:, :, 0]
+    return out
+
+
 def _cross(a: Array, b: Array) -> Array:
     """a × b over the last axis, broadcast: np.cross's arithmetic without its per-call axis
     handling, which costs more than the products for the few vectors of a live batch."""
