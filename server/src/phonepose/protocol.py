@@ -74,52 +74,53 @@ Quaternion = Annotated[list[float], Field(min_length=4, max_length=4)]
 Name = Annotated[str, Field(max_length=200)]
 Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
 
-
-def _check_magnitude(values: list[float] | None, limit: float, what: str) -> list[float] | None:
-    if values is None:
-        return None
-    for value in values:
-        if not math.isfinite(value):
-            raise ValueError(f"{what} has a value that is not a finite number")
-        if abs(value) > limit:
-            raise ValueError(f"{what} has |value| > {limit:g}, beyond any phone sensor")
-    return values
+# A sample's numbers are checked by pydantic's own (compiled) constraints, not by a Python
+# function per field; _describe puts what they report in this module's words (SAMPLE_FIELDS).
+Acceleration = Annotated[
+    float, Field(allow_inf_nan=False, ge=-MAX_ABS_ACCELERATION, le=MAX_ABS_ACCELERATION)
+]
+AngularRate = Annotated[
+    float, Field(allow_inf_nan=False, ge=-MAX_ABS_ANGULAR_RATE, le=MAX_ABS_ANGULAR_RATE)
+]
+Acceleration3 = Annotated[list[Acceleration], Field(min_length=3, max_length=3)]
+AngularRate3 = Annotated[list[AngularRate], Field(min_length=3, max_length=3)]
+FiniteQuaternion = Annotated[
+    list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)
+]
+TIME_RULE = "t must be a finite time in seconds, 0 <= t <= 1e9"
+# field → (what it is, its limit): the words for a sample's refused number
+SAMPLE_FIELDS = {
+    "a": ("acceleration", MAX_ABS_ACCELERATION),
+    "la": ("acceleration", MAX_ABS_ACCELERATION),
+    "w": ("angular rate", MAX_ABS_ANGULAR_RATE),
+    "q": ("orientation", 1.0),
+}
+_LIMITS = ("finite_number", "greater_than_equal", "less_than_equal")
 
 
 class Sample(_Message):
     """One motion event with the latest orientation event (device frame, SI units)."""
 
-    t: float = Field(description="s, event timestamp / 1000, strictly increasing")
-    a: Vector3 = Field(description="m/s², acceleration including gravity, device frame")
-    la: Vector3 | None = Field(default=None, description="m/s², OS linear acceleration")
-    w: Vector3 | None = Field(default=None, description="rad/s, angular rate about x, y, z")
-    q: Quaternion | None = Field(default=None, description="OS orientation [w,x,y,z], device→earth")
-
-    @field_validator("t")
-    @classmethod
-    def _time(cls, value: float) -> float:
-        if not math.isfinite(value) or value < 0.0 or value > MAX_TIME:
-            raise ValueError("t must be a finite time in seconds, 0 <= t <= 1e9")
-        return value
-
-    @field_validator("a", "la")
-    @classmethod
-    def _acceleration(cls, value: list[float] | None) -> list[float] | None:
-        return _check_magnitude(value, MAX_ABS_ACCELERATION, "acceleration")
-
-    @field_validator("w")
-    @classmethod
-    def _rate(cls, value: list[float] | None) -> list[float] | None:
-        return _check_magnitude(value, MAX_ABS_ANGULAR_RATE, "angular rate")
+    t: float = Field(
+        allow_inf_nan=False,
+        ge=0.0,
+        le=MAX_TIME,
+        description="s, event timestamp / 1000, strictly increasing",
+    )
+    a: Acceleration3 = Field(description="m/s², acceleration including gravity, device frame")
+    la: Acceleration3 | None = Field(default=None, description="m/s², OS linear acceleration")
+    w: AngularRate3 | None = Field(default=None, description="rad/s, angular rate about x, y, z")
+    q: FiniteQuaternion | None = Field(
+        default=None, description="OS orientation [w,x,y,z], device→earth"
+    )
 
     @field_validator("q")
     @classmethod
     def _orientation(cls, value: list[float] | None) -> list[float] | None:
         if value is None:
             return None
-        if not all(math.isfinite(v) for v in value):
-            raise ValueError("orientation has a value that is not a finite number")
-        norm = math.sqrt(sum(v * v for v in value))
+        w, x, y, z = value
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(norm - 1.0) > 0.01:
             raise ValueError(f"orientation quaternion must have unit norm (got {norm:.4f})")
         return value
@@ -203,7 +204,7 @@ class Visibility(_Message):
     @classmethod
     def _time(cls, value: float) -> float:
         if not math.isfinite(value) or value < 0.0 or value > MAX_TIME:
-            raise ValueError("t must be a finite time in seconds, 0 <= t <= 1e9")
+            raise ValueError(TIME_RULE)
         return value
 
 
@@ -228,12 +229,33 @@ VIEWER_TYPES = ("watch", "ping")
 
 
 def _describe(error: ValidationError) -> str:
-    parts = []
-    for item in error.errors()[:3]:
-        where = ".".join(str(p) for p in item["loc"][1:]) or "message"
-        text = str(item["msg"]).removeprefix("Value error, ")
-        parts.append(f"{where}: {text}")
+    parts: list[str] = []
+    for item in error.errors():
+        loc = item["loc"][1:]
+        rule = _sample_rule(loc, item["type"])
+        if rule is not None:  # said of the field, as the phone page's own check does
+            loc = loc[:3]
+        text = rule or str(item["msg"]).removeprefix("Value error, ")
+        part = f"{'.'.join(str(p) for p in loc) or 'message'}: {text}"
+        if part not in parts:
+            parts.append(part)
+            if len(parts) == 3:
+                break
     return "; ".join(parts)
+
+
+def _sample_rule(loc: tuple[Any, ...], kind: str) -> str | None:
+    """The words for a sample's number a constraint refused (None: pydantic's own words)."""
+    if len(loc) < 3 or loc[0] != "samples" or kind not in _LIMITS:
+        return None
+    if loc[2] == "t" and len(loc) == 3:
+        return TIME_RULE
+    if loc[2] not in SAMPLE_FIELDS or len(loc) != 4:  # (samples, k, field, axis)
+        return None
+    what, limit = SAMPLE_FIELDS[loc[2]]
+    if kind == "finite_number":
+        return f"{what} has a value that is not a finite number"
+    return f"{what} has |value| > {limit:g}, beyond any phone sensor"
 
 
 def _decode(text: str | bytes, types: tuple[str, ...]) -> dict[str, Any]:
