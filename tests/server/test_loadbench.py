@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -29,6 +30,9 @@ def test_bench_load_prints_the_figures_and_loses_nothing(tmp_path: Path) -> None
     assert result["lost"] == 0 and result["errors"] == {}
     assert result["sent"] == result["acked"] == result["archived"] > 0
     assert result["viewer_poses"] > 0  # each viewer got poses of its paired phone
+    # The simulated phones yield the CPU to the server they measure.
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    assert result["client_niceness"] == min(19, ours + loadbench.CLIENT_NICENESS)
     for key in ("p50_ms", "p99_ms", "cpu_percent", "peak_rss_mb", "samples_per_s"):
         assert isinstance(result[key], float) and result[key] > 0, key
     assert result["p50_ms"] <= result["p99_ms"]

@@ -23,10 +23,11 @@ What it measures, over the streaming time after a warm-up:
 - ``phones``: the phones that streamed to the end with every batch acknowledged and no
   error or close from the server (``phones_requested`` is N).
 
-The load generator runs on the same cores as the server; ``client_cpu_percent`` says how much
-it took. Its connections are :mod:`phonepose.wsclient`'s, which hand each message to a callback
-as it is parsed (a general client library took half again as much CPU, all of it the server's
-to lose). Above 100 phones it is split over several processes so that it is not the bottleneck.
+The load generator runs on the same cores as the server, at a lower CPU priority
+(``CLIENT_NICENESS``); ``client_cpu_percent`` says how much it took. Its connections are
+:mod:`phonepose.wsclient`'s, which hand each message to a callback as it is parsed (a general
+client library took half again as much CPU, all of it the server's to lose). Above 100 phones
+it is split over several processes so that it is not the bottleneck.
 """
 
 from __future__ import annotations
@@ -64,6 +65,12 @@ LOOPBACK = "127.0.0.1"
 BATCH_SAMPLES = 6  # samples per batch: 60 Hz in batches every 100 ms, as the phone page sends
 BATCH_INTERVAL_S = 0.1  # s between a phone's batches
 PHONES_PER_WORKER = 100  # phones (and their viewers) one load-generating process drives
+# How much lower the load generator's CPU priority is than the server's (whose tracker workers
+# are at +5): the simulated phones take the CPU the server leaves, as phones on their own
+# hardware take none of it. At 0 they took the cores from the tracker workers, whose backlog
+# then made the tail: in 5 runs of 100 phones alternated with runs at 0, each run at 10 had
+# its p99 2-5 ms lower (the server's own arrival-to-broadcast timing 3-6 ms lower).
+CLIENT_NICENESS = 10
 SERVER_START_TIMEOUT_S = 30.0
 SETUP_TIMEOUT_S = 60.0  # s for every phone and viewer to connect, pair and start its trial
 DRAIN_TIMEOUT_S = 15.0  # s after the last batch for acks and trial_stopped to arrive
@@ -626,6 +633,8 @@ def run(
         if tracker_workers is not None:
             extra += ["--tracker-workers", str(tracker_workers)]
         server = start_server(Path(folder), phones, server_key, extra, profile)
+        with contextlib.suppress(OSError):  # the server is started: it keeps its priority
+            os.nice(CLIENT_NICENESS)  # this process and the load generators it starts
         try:
             streams = 1 if lockstep else min(STREAMS, phones)
             setup_s = min(SETUP_TIMEOUT_S, 2.0 + phones * 0.03 + STREAM_SETUP_S * streams)
@@ -791,6 +800,7 @@ def _figures(
         "peak_rss_mb": round(peak, 1),
         "client_cpu_percent": round(client_cpu, 1),
         "client_processes": workers,
+        "client_niceness": os.getpriority(os.PRIO_PROCESS, 0),
         "cores": os.cpu_count(),
     }
 
@@ -814,7 +824,8 @@ def _text(result: dict[str, Any]) -> str:
             f"{result.get('main_cpu_percent')} %, the rest its tracker workers), peak RSS "
             f"{result['peak_rss_mb']} MiB",
             f"load generator CPU   {result['client_cpu_percent']} % of one core in "
-            f"{result['client_processes']} process(es); {result['cores']} cores",
+            f"{result['client_processes']} process(es) at nice {result.get('client_niceness')}; "
+            f"{result['cores']} cores",
             f"server CPU per batch {result.get('server_cpu_ms_per_batch')} ms; machine load "
             f"average {result['load_average']}",
             f"errors               {result['errors'] or 'none'}",
