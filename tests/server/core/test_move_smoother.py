@@ -12,9 +12,9 @@ from phonepose.core import trackers
 from phonepose.core.move_smoother import (
     SmootherSettings,
     chain,
+    integrated_walk_covariance,
     smooth_move,
     sway_covariance,
-    walk_covariances,
 )
 from phonepose.core.rest import _rolling_max
 
@@ -39,10 +39,9 @@ def test_closed_forms_match_brute_force() -> None:
         u = np.linspace(0.0, upper, 2001)
         return float(np.trapezoid(np.minimum(a_value, u), u))
 
-    xx, wx = walk_covariances(a, b)
+    xx = integrated_walk_covariance(a, b)
     for i, ai in enumerate(a):
         for j, bj in enumerate(b):
-            assert abs(wx[i, j] - min_integral(ai, bj)) < 1e-6
             u = np.linspace(0.0, ai, 401)
             inner = np.array([min_integral(v, bj) for v in u])
             assert abs(xx[i, j] - float(np.trapezoid(inner, u))) < 1e-4

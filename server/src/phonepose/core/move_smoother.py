@@ -99,14 +99,12 @@ def _cumulative(t: Array, values: Array) -> Array:
     return np.concatenate([np.zeros((1, *values.shape[1:])), np.cumsum(steps, axis=0)])
 
 
-def walk_covariances(a: Array, b: Array) -> tuple[Array, Array]:
-    """For a unit-density random walk W (E[W(s)W(t)] = min(s, t)) and X = ∫₀ W, both from 0:
-    Cov(X(a_i), X(b_j)) and Cov(W(a_i), X(b_j)), (len(a), len(b)) each (times ≥ 0)."""
+def integrated_walk_covariance(a: Array, b: Array) -> Array:
+    """Cov(X(a_i), X(b_j)), (len(a), len(b)), for X = ∫₀ W of a unit-density random walk W
+    (E[W(s)W(t)] = min(s, t)), both from 0 (times ≥ 0)."""
     aa, bb = a[:, None], b[None, :]
     low, high = np.minimum(aa, bb), np.maximum(aa, bb)
-    xx = 0.5 * low * low * high - low**3 / 6.0
-    wx = np.where(aa <= bb, aa * bb - 0.5 * aa * aa, 0.5 * bb * bb)
-    return xx, wx
+    return np.asarray(0.5 * low * low * high - low**3 / 6.0)
 
 
 def sway_covariance(lag: Array, sigma: float, band: tuple[float, float]) -> Array:
@@ -197,7 +195,7 @@ def smooth_move(
     contrasts[: k_s - 1, :k_s] = _contrasts(k_s)
     contrasts[k_s - 1 :, k_s:] = _contrasts(k_e)
     tp = tau[pins]
-    xx, _ = walk_covariances(tp, tp)
+    xx = integrated_walk_covariance(tp, tp)
     window = np.concatenate([np.zeros(k_s, dtype=bool), np.ones(k_e, dtype=bool)])
     same = window[:, None] == window[None, :]
     sway = np.where(same, sway_covariance(tp[:, None] - tp[None, :], s.sway_sigma, s.sway_band), 0)
