@@ -9,16 +9,25 @@ import contextlib
 import hashlib
 import json
 import struct
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import pytest
 
 from phonepose import loadbench, wsclient
 from phonepose.wsclient import encode_frame
 
+T = TypeVar("T")
+
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
+
+
+def _on_own_loop(coroutine: Coroutine[Any, Any, T]) -> T:
+    """Run on a thread of its own: in a full run the browser tests hold this thread's loop."""
+    with ThreadPoolExecutor(1) as thread:
+        return thread.submit(asyncio.run, coroutine).result()
 
 
 def _unmask(frame: bytes) -> tuple[int, int, bytes]:
@@ -73,7 +82,7 @@ def _run(peer: Callable[[asyncio.StreamReader, asyncio.StreamWriter], Awaitable[
             await server.wait_closed()
         return messages, closed
 
-    return asyncio.run(main())
+    return _on_own_loop(main())
 
 
 async def _handshake(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> str:
@@ -173,7 +182,7 @@ def test_against_the_real_server_a_phone_is_welcomed_and_a_huge_message_closes_w
         return welcome, closed
 
     try:
-        welcome, closed = asyncio.run(main())
+        welcome, closed = _on_own_loop(main())
     finally:
         loadbench.stop_server(process)
     assert welcome["type"] == "welcome"
