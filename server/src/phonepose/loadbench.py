@@ -69,7 +69,7 @@ PHONES_PER_WORKER = 100  # phones (and their viewers) one load-generating proces
 # are at +5): the simulated phones take the CPU the server leaves, as phones on their own
 # hardware take none of it. At 0 they took the cores from the tracker workers, whose backlog
 # then made the tail: in 5 runs of 100 phones alternated with runs at 0, each run at 10 had
-# its p99 2-5 ms lower (the server's own arrival-to-broadcast timing 3-6 ms lower).
+# its p99 2-5 ms lower (the server's own arrival-to-broadcast timing 4-6 ms lower).
 CLIENT_NICENESS = 10
 SERVER_START_TIMEOUT_S = 30.0
 SETUP_TIMEOUT_S = 60.0  # s for every phone and viewer to connect, pair and start its trial
