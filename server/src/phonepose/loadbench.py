@@ -219,11 +219,15 @@ class _Inbox:
                 future.set_exception(RuntimeError(f"server refused: {message}"))
 
 
-async def _open(url: str) -> tuple[wsclient.Connection, _Inbox]:
+async def _open(
+    url: str, connections: contextlib.AsyncExitStack
+) -> tuple[wsclient.Connection, _Inbox]:
+    """A connection and its inbox, closed (closing handshake) when ``connections`` is."""
     inbox = _Inbox()
     # No keepalive pings (a browser sends none either), no extensions.
-    inbox.connection = await wsclient.connect(url, inbox, SETUP_TIMEOUT_S)
-    return inbox.connection, inbox
+    connection = inbox.connection = await wsclient.connect(url, inbox, SETUP_TIMEOUT_S)
+    connections.push_async_callback(connection.close)
+    return connection, inbox
 
 
 def _viewer_message(run: PhoneRun, message: dict[str, Any], now: float) -> None:
@@ -277,83 +281,59 @@ async def _one(
 ) -> None:
     ws_url = base_url.replace("http://", "ws://")
     query = f"?key={key}" if key else ""
-    viewer, viewer_inbox = await _open(f"{ws_url}/ws/viewer{query}")
-    try:
+    async with contextlib.AsyncExitStack() as connections:  # closed in turn, phone first
+        viewer, viewer_inbox = await _open(f"{ws_url}/ws/viewer{query}", connections)
         welcome = await viewer_inbox.expect("viewer_welcome", SETUP_TIMEOUT_S)
-        phone, phone_inbox = await _open(f"{ws_url}/ws/phone")
-        try:
-            await _stream(
-                run, phone, phone_inbox, viewer, viewer_inbox, welcome, stream, trajectory,
-                start_at, seconds, phase, window, ready,
-            )  # fmt: skip
-        finally:
-            await phone.close()
-    finally:
-        await viewer.close()
-
-
-async def _stream(
-    run: PhoneRun,
-    phone: wsclient.Connection,
-    phone_inbox: _Inbox,
-    viewer: wsclient.Connection,
-    viewer_inbox: _Inbox,
-    welcome: dict[str, Any],
-    stream: Stream,
-    trajectory: int,
-    start_at: float,
-    seconds: float,
-    phase: float,
-    window: float,
-    ready: asyncio.Event,
-) -> None:
-    hello = {
-        "type": "hello",
-        "protocol": 1,
-        "device_id": run.phone_id,
-        "user_agent": "phonepose bench load",
-        "label": f"bench {run.index}",
-        "pair": welcome["pair_code"],
-    }
-    phone.send(_wire(hello))
-    await phone_inbox.expect("welcome", SETUP_TIMEOUT_S)
-    viewer.send(_wire({"type": "watch", "phone_ids": [run.phone_id]}))
-    phone.send(_wire({"type": "trial_start", "name": f"bench load {run.index}", "kind": "trial"}))
-    run.trial_id = (await phone_inbox.expect("trial_started", SETUP_TIMEOUT_S))["trial_id"]
-    ready.set()
-    stopped = asyncio.Event()
-    # From here each message is handled as it arrives (no task per connection).
-    phone_inbox.handle = functools.partial(_phone_message, run, stopped)
-    viewer_inbox.handle = functools.partial(_viewer_message, run)
-    phone.closed.add_done_callback(lambda done: _phone_closed(run, stopped, *done.result()))
-    loop = asyncio.get_running_loop()
-    # Wall clock → loop clock; the phone joins at start_at + phase, every phone streams until
-    # the measured window (from `window`, wall clock) ends.
-    offset = loop.time() - time.time()
-    begin = start_at + phase + offset
-    end = window + seconds + offset
-    run.warm_until_ms = window * 1000.0
-    run.begin_s = start_at + phase
-    await asyncio.sleep(max(0.0, begin - loop.time()))
-    seq = 0
-    tick = begin
-    while tick < end and not stopped.is_set():
-        samples = stream.batch(seq, stream.starts[trajectory])
-        run.send_ms[seq] = _now_ms()
-        phone.send(_wire({"type": "batch", "seq": seq, "samples": samples}))
-        run.sent += len(samples)
-        run.batches_sent += 1
-        seq += 1
-        tick += BATCH_INTERVAL_S
-        await asyncio.sleep(max(0.0, tick - loop.time()))
-    deadline = loop.time() + DRAIN_TIMEOUT_S
-    while run.acked_seq < seq - 1 and loop.time() < deadline and not stopped.is_set():
-        await asyncio.sleep(0.05)
-    if not stopped.is_set():
-        phone.send(_wire({"type": "trial_stop"}))
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stopped.wait(), DRAIN_TIMEOUT_S)
-    viewer_inbox.handle = _ignore  # the viewer's figures end with its phone's trial
+        phone, phone_inbox = await _open(f"{ws_url}/ws/phone", connections)
+        hello = {
+            "type": "hello",
+            "protocol": 1,
+            "device_id": run.phone_id,
+            "user_agent": "phonepose bench load",
+            "label": f"bench {run.index}",
+            "pair": welcome["pair_code"],
+        }
+        phone.send(_wire(hello))
+        await phone_inbox.expect("welcome", SETUP_TIMEOUT_S)
+        viewer.send(_wire({"type": "watch", "phone_ids": [run.phone_id]}))
+        phone.send(
+            _wire({"type": "trial_start", "name": f"bench load {run.index}", "kind": "trial"})
+        )
+        run.trial_id = (await phone_inbox.expect("trial_started", SETUP_TIMEOUT_S))["trial_id"]
+        ready.set()
+        stopped = asyncio.Event()
+        # From here each message is handled as it arrives (no task per connection).
+        phone_inbox.handle = functools.partial(_phone_message, run, stopped)
+        viewer_inbox.handle = functools.partial(_viewer_message, run)
+        phone.closed.add_done_callback(lambda done: _phone_closed(run, stopped, *done.result()))
+        loop = asyncio.get_running_loop()
+        # Wall clock → loop clock; the phone joins at start_at + phase, every phone streams until
+        # the measured window (from `window`, wall clock) ends.
+        offset = loop.time() - time.time()
+        begin = start_at + phase + offset
+        end = window + seconds + offset
+        run.warm_until_ms = window * 1000.0
+        run.begin_s = start_at + phase
+        await asyncio.sleep(max(0.0, begin - loop.time()))
+        seq = 0
+        tick = begin
+        while tick < end and not stopped.is_set():
+            samples = stream.batch(seq, stream.starts[trajectory])
+            run.send_ms[seq] = _now_ms()
+            phone.send(_wire({"type": "batch", "seq": seq, "samples": samples}))
+            run.sent += len(samples)
+            run.batches_sent += 1
+            seq += 1
+            tick += BATCH_INTERVAL_S
+            await asyncio.sleep(max(0.0, tick - loop.time()))
+        deadline = loop.time() + DRAIN_TIMEOUT_S
+        while run.acked_seq < seq - 1 and loop.time() < deadline and not stopped.is_set():
+            await asyncio.sleep(0.05)
+        if not stopped.is_set():
+            phone.send(_wire({"type": "trial_stop"}))
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stopped.wait(), DRAIN_TIMEOUT_S)
+        viewer_inbox.handle = _ignore  # the viewer's figures end with its phone's trial
 
 
 def _ignore(message: dict[str, Any], now: float) -> None:
