@@ -69,13 +69,12 @@ class _Message(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
-Vector3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Quaternion = Annotated[list[float], Field(min_length=4, max_length=4)]
 Name = Annotated[str, Field(max_length=200)]
 Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
 
-# A sample's numbers are checked by pydantic's own (compiled) constraints, not by a Python
-# function per field; _describe puts what they report in this module's words (SAMPLE_FIELDS).
+# The numbers of samples and times are checked by pydantic's own (compiled) constraints, not
+# by a Python function per field; _describe puts what they report in this module's words.
+Time = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=MAX_TIME)]
 Acceleration = Annotated[
     float, Field(allow_inf_nan=False, ge=-MAX_ABS_ACCELERATION, le=MAX_ABS_ACCELERATION)
 ]
@@ -101,12 +100,7 @@ _LIMITS = ("finite_number", "greater_than_equal", "less_than_equal")
 class Sample(_Message):
     """One motion event with the latest orientation event (device frame, SI units)."""
 
-    t: float = Field(
-        allow_inf_nan=False,
-        ge=0.0,
-        le=MAX_TIME,
-        description="s, event timestamp / 1000, strictly increasing",
-    )
+    t: Time = Field(description="s, event timestamp / 1000, strictly increasing")
     a: Acceleration3 = Field(description="m/s², acceleration including gravity, device frame")
     la: Acceleration3 | None = Field(default=None, description="m/s², OS linear acceleration")
     w: AngularRate3 | None = Field(default=None, description="rad/s, angular rate about x, y, z")
@@ -198,14 +192,7 @@ class Visibility(_Message):
 
     type: Literal["visibility"]
     hidden: bool
-    t: float = Field(description="s, the same clock as sample times")
-
-    @field_validator("t")
-    @classmethod
-    def _time(cls, value: float) -> float:
-        if not math.isfinite(value) or value < 0.0 or value > MAX_TIME:
-            raise ValueError(TIME_RULE)
-        return value
+    t: Time = Field(description="s, the same clock as sample times")
 
 
 PhoneMessageTypes = Hello | TrialStart | Batch | TrialStop | Ping | Visibility
@@ -232,8 +219,8 @@ def _describe(error: ValidationError) -> str:
     parts: list[str] = []
     for item in error.errors():
         loc = item["loc"][1:]
-        rule = _sample_rule(loc, item["type"])
-        if rule is not None:  # said of the field, as the phone page's own check does
+        rule = _rule(loc, item["type"])
+        if rule is not None and loc[0] == "samples":  # said of the field, as the phone page does
             loc = loc[:3]
         text = rule or str(item["msg"]).removeprefix("Value error, ")
         part = f"{'.'.join(str(p) for p in loc) or 'message'}: {text}"
@@ -244,14 +231,15 @@ def _describe(error: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def _sample_rule(loc: tuple[Any, ...], kind: str) -> str | None:
-    """The words for a sample's number a constraint refused (None: pydantic's own words)."""
-    if len(loc) < 3 or loc[0] != "samples" or kind not in _LIMITS:
+def _rule(loc: tuple[Any, ...], kind: str) -> str | None:
+    """The words for a time, or a sample's number, that a constraint refused (None:
+    pydantic's own words)."""
+    if kind not in _LIMITS:
         return None
-    if loc[2] == "t" and len(loc) == 3:
+    if loc == ("t",) or (len(loc) == 3 and loc[0] == "samples" and loc[2] == "t"):
         return TIME_RULE
-    if loc[2] not in SAMPLE_FIELDS or len(loc) != 4:  # (samples, k, field, axis)
-        return None
+    if len(loc) != 4 or loc[0] != "samples" or loc[2] not in SAMPLE_FIELDS:
+        return None  # a sample's number is at (samples, k, field, axis)
     what, limit = SAMPLE_FIELDS[loc[2]]
     if kind == "finite_number":
         return f"{what} has a value that is not a finite number"
