@@ -551,3 +551,28 @@ def test_batches_that_come_together_share_one_commit_and_a_ping_waits_for_it(
         assert acks[-1]["seq"] == 9 and acks[-1]["samples"] == 30
         assert 1 <= len(acks) <= 3
         assert [a["seq"] for a in acks] == sorted(a["seq"] for a in acks)
+
+
+def test_a_paired_viewer_lists_its_phones_in_the_order_they_came(tmp_path: Path) -> None:
+    client = _client(tmp_path, access_key="k" * 32)
+    with client.websocket_connect("/ws/viewer") as viewer:
+        code = viewer.receive_json()["pair_code"]
+        with (
+            client.websocket_connect("/ws/phone") as first,
+            client.websocket_connect("/ws/phone") as stranger,
+            client.websocket_connect("/ws/phone") as second,
+        ):
+            for ws, device, pair in (
+                (first, "z-1", code),
+                (stranger, "m-2", None),
+                (second, "a-3", code),
+            ):
+                hello = {"type": "hello", "protocol": 1, "device_id": device}
+                ws.send_json(hello if pair is None else {**hello, "pair": pair})
+                _receive_until(ws, "welcome")
+            second.send_json({"type": "trial_start"})  # announces every phone list again
+            _receive_until(second, "trial_started")
+            listed = []
+            while len(listed) < 2:
+                listed = [p["phone_id"] for p in _receive_until(viewer, "phones")["phones"]]
+            assert listed == ["z-1", "a-3"]

@@ -399,14 +399,15 @@ class Hub:
         self.announced_ms = _now_ms()
         summaries = [p.summary() for p in self.phones.values()]
         everything = {"type": "phones", "phones": summaries}
+        # A paired viewer's list in the hub's order, from its own few phones: filtering every
+        # summary for every viewer was 10,000 checks a second with 100 of each.
+        order = {summary["phone_id"]: k for k, summary in enumerate(summaries)}
         for viewer in self.viewers:
             if viewer.sees_all:
                 viewer.post_phones(everything)
             else:
-                mine = viewer.session.phones
-                viewer.post_phones(
-                    {"type": "phones", "phones": [p for p in summaries if p["phone_id"] in mine]}
-                )
+                mine = sorted(order[p] for p in viewer.session.phones if p in order)
+                viewer.post_phones({"type": "phones", "phones": [summaries[k] for k in mine]})
 
     def _viewer_welcome(self, viewer: Viewer) -> dict[str, Any]:
         code = viewer.session.code

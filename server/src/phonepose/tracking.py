@@ -62,16 +62,31 @@ def encode(message: dict[str, Any]) -> str:
     return orjson.dumps(message, option=_NUMPY).decode()
 
 
+_NAN3 = (np.nan,) * 3
+_NAN4 = (np.nan,) * 4
+# A wire sample as one row of floats: t, a (3), w (3), q (4), la (3).
+_COLUMNS = 14
+
+
 def samples_from_rows(rows: list[dict[str, Any]]) -> Samples:
-    """Validated wire samples (as the phone sent them) → arrays, NaN where a field is absent."""
-    nan3 = [np.nan] * 3
-    nan4 = [np.nan] * 4
-    return Samples.create(
-        t=np.array([row["t"] for row in rows], dtype=np.float64),
-        accelerometer=np.array([row["a"] for row in rows], dtype=np.float64),
-        gyroscope=np.array([row.get("w") or nan3 for row in rows], dtype=np.float64),
-        os_orientation=np.array([row.get("q") or nan4 for row in rows], dtype=np.float64),
-        linear_acceleration=np.array([row.get("la") or nan3 for row in rows], dtype=np.float64),
+    """Validated wire samples (as the phone sent them) → arrays, NaN where a field is absent.
+
+    One array from one flat list: an array per field from nested lists cost more than
+    the tracker's orientation filter for a batch of six."""
+    flat: list[float] = []
+    for row in rows:
+        flat.append(row["t"])
+        flat += row["a"]
+        flat += row.get("w") or _NAN3
+        flat += row.get("q") or _NAN4
+        flat += row.get("la") or _NAN3
+    table = np.array(flat, dtype=np.float64).reshape(len(rows), _COLUMNS)
+    return Samples(
+        t=table[:, 0],
+        accelerometer=table[:, 1:4],
+        gyroscope=table[:, 4:7],
+        os_orientation=table[:, 7:11],
+        linear_acceleration=table[:, 11:14],
     )
 
 
@@ -225,11 +240,24 @@ class TrialTracking:
         # Gravity-free acceleration in the start frame, for the plots (raw readings).
         force = quat.rotate_each(poses.orientation, samples.accelerometer[:n])
         force[:, 2] -= GRAVITY
-        position = np.round(poses.position, 5)
-        t = np.round(poses.t, 4)
-        self.position = position[-1].tolist()
-        # Rounded by numpy and encoded straight from the arrays: per value in Python it would
-        # cost more than the tracker (non-finite gyro readings become null).
+        # Rounded by numpy, one rounding per precision, and encoded from plain lists: per
+        # value in Python it would cost more than the tracker, and an array operation per
+        # field costs as much as the tracker's rest test (non-finite gyro readings become
+        # null). Columns: t, a, a_world, w (4 digits); position, velocity (5 digits).
+        fine = np.empty((n, 10))
+        fine[:, 0] = poses.t
+        fine[:, 1:4] = samples.accelerometer[:n]
+        fine[:, 4:7] = force
+        fine[:, 7:10] = samples.gyroscope[:n]
+        coarse = np.empty((n, 6))
+        coarse[:, 0:3] = poses.position
+        coarse[:, 3:6] = poses.velocity
+        fine_rows = np.round(fine, 4).tolist()
+        coarse_rows = np.round(coarse, 5).tolist()
+        t = [row[0] for row in fine_rows]
+        position = [row[0:3] for row in coarse_rows]
+        velocity = [row[3:6] for row in coarse_rows]
+        self.position = position[-1]
         return encode(
             {
                 "type": "pose",
@@ -240,15 +268,15 @@ class TrialTracking:
                 "t": float(poses.t[-1]),
                 "q": np.round(poses.orientation[-1], 6),
                 "p": position[-1],
-                "v": np.round(poses.velocity[-1], 5),
+                "v": velocity[-1],
                 "rest": bool(poses.rest[-1]),
-                "path": np.column_stack([t, position]),
+                "path": [[row[0], *p] for row, p in zip(fine_rows, position, strict=True)],
                 "series": {
                     "t": t,
-                    "a": np.round(samples.accelerometer[:n], 4),
-                    "a_world": np.round(force, 4),
-                    "w": np.round(samples.gyroscope[:n], 4),
-                    "v": np.round(poses.velocity, 5),
+                    "a": [row[1:4] for row in fine_rows],
+                    "a_world": [row[4:7] for row in fine_rows],
+                    "w": [row[7:10] for row in fine_rows],
+                    "v": velocity,
                     "rest": poses.rest.astype(bool),
                 },
                 "rate_hz": round(rate_hz, 2),
