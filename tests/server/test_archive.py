@@ -3,6 +3,7 @@ results and calibrations, and storage failures that leave every trial whole."""
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import io
 import json
@@ -28,6 +29,8 @@ from phonepose.archive import (
     TrialBusy,
     TrialNotFound,
     TrialWriter,
+    commit,
+    commit_mode_available,
     scan_samples,
 )
 from phonepose.archive_index import Query
@@ -466,3 +469,131 @@ def test_metadata_with_nan_and_numpy_values_is_stored_as_plain_json(archive: Arc
     [listed], _ = archive.search(Query())
     json.dumps(listed, allow_nan=False)
     assert listed["result"] == stored["result"]
+
+
+# -- commit rounds: the live path's batches made durable many trials at a time -----------------
+
+
+def _queued(archive: Archive, phone_id: str) -> TrialWriter:
+    """A trial with one stored batch and two queued by the live path (written by a commit)."""
+    writer = _record(archive, 1, phone_id=phone_id)
+    for seq in (1, 2):
+        writer.append(seq, _samples(4 * seq), received_ms=0, sync=False)
+    return writer
+
+
+def _stored_seqs(writer: TrialWriter) -> list[int]:
+    return [json.loads(line)["seq"] for line in (writer.folder / SAMPLES).read_text().split()]
+
+
+def _count_fsyncs(
+    monkeypatch: pytest.MonkeyPatch, fail_for: TrialWriter | None = None
+) -> list[str]:
+    """Record the samples files os.fsync is called on; fail the one of ``fail_for``."""
+    real_fsync = os.fsync
+    synced: list[str] = []
+
+    def fsync(descriptor: int) -> None:
+        path = os.readlink(f"/proc/self/fd/{descriptor}")
+        if path.endswith(SAMPLES):
+            synced.append(path)
+            if fail_for is not None and path == str(fail_for.folder / SAMPLES):
+                raise OSError(errno.EIO, os.strerror(errno.EIO))
+        real_fsync(descriptor)
+
+    monkeypatch.setattr(archive_module.os, "fsync", fsync)
+    return synced
+
+
+@pytest.mark.skipif(not commit_mode_available("filesystem"), reason="no syncfs here")
+def test_a_filesystem_commit_writes_every_trial_and_syncs_once(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    writers = [_queued(archive, f"phone-{k}") for k in range(3)]
+    real_syncfs = archive_module._SYNCFS
+    assert real_syncfs is not None
+    calls: list[int] = []
+
+    def syncfs(descriptor: int) -> int:
+        calls.append(descriptor)
+        return real_syncfs(descriptor)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(archive_module, "_SYNCFS", syncfs)
+        synced = _count_fsyncs(patch)
+        assert commit(archive, writers, "filesystem") == {}
+    assert len(calls) == 1 and synced == []  # one syncfs, no fsync per trial
+    for writer in writers:
+        assert _stored_seqs(writer) == [0, 1, 2]
+        writer.close()
+        assert archive.meta(writer.trial_id)["samples"] == 12
+
+
+def test_a_file_commit_fsyncs_each_trial(archive: Archive, monkeypatch: pytest.MonkeyPatch) -> None:
+    writers = [_queued(archive, f"phone-{k}") for k in range(2)]
+    with monkeypatch.context() as patch:
+        synced = _count_fsyncs(patch)
+        assert commit(archive, writers, "file") == {}
+    assert sorted(synced) == sorted(str(w.folder / SAMPLES) for w in writers)
+    assert all(_stored_seqs(w) == [0, 1, 2] for w in writers)
+
+
+@pytest.mark.skipif(not commit_mode_available("filesystem"), reason="no syncfs here")
+def test_a_failed_syncfs_falls_back_to_fsyncs_that_say_whose_batches_are_not_safe(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    good, bad = _queued(archive, "phone-good"), _queued(archive, "phone-bad")
+
+    def refuse(descriptor: int) -> int:
+        ctypes.set_errno(errno.EIO)
+        return -1
+
+    with monkeypatch.context() as patch:
+        patch.setattr(archive_module, "_SYNCFS", refuse)
+        synced = _count_fsyncs(patch, fail_for=bad)
+        problems = commit(archive, [good, bad], "filesystem")
+    assert list(problems) == [id(bad)] and "could not store" in problems[id(bad)]
+    assert len(synced) == 2  # each trial's own fsync, after the syncfs failed
+    with pytest.raises(ArchiveError):  # a trial whose fsync failed takes no more batches
+        bad.append(3, _samples(12), received_ms=0)
+    good.append(3, _samples(12), received_ms=0)
+
+
+@pytest.mark.skipif(not commit_mode_available("filesystem"), reason="no syncfs here")
+def test_a_filesystem_commit_keeps_a_full_disk_to_the_trial_it_hit(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    first, second = _queued(archive, "phone-1"), _queued(archive, "phone-2")
+    real_write = os.write
+    target = str(first.folder / SAMPLES)
+
+    def write(descriptor: int, data: Any) -> int:
+        if os.readlink(f"/proc/self/fd/{descriptor}") == target:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(descriptor, data)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(archive_module.os, "write", write)
+        problems = commit(archive, [first, second], "filesystem")
+    assert list(problems) == [id(first)] and "disk is full" in problems[id(first)]
+    assert _stored_seqs(first) == [0] and first.next_seq == 1  # back at what the file holds
+    assert _stored_seqs(second) == [0, 1, 2]
+
+
+@pytest.mark.skipif(not commit_mode_available("filesystem"), reason="no syncfs here")
+def test_a_trial_on_another_file_system_is_fsynced_on_its_own(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    here, elsewhere = _queued(archive, "phone-here"), _queued(archive, "phone-elsewhere")
+    elsewhere._samples_file()
+    elsewhere._device = -1  # as if its folder were a mount point of another file system
+    with monkeypatch.context() as patch:
+        synced = _count_fsyncs(patch)
+        assert commit(archive, [here, elsewhere], "filesystem") == {}
+    assert synced == [str(elsewhere.folder / SAMPLES)]
+    assert _stored_seqs(here) == _stored_seqs(elsewhere) == [0, 1, 2]
+
+
+def test_an_unknown_commit_mode_is_refused() -> None:
+    with pytest.raises(ValueError, match="unknown commit mode 'sometimes'"):
+        commit_mode_available("sometimes")

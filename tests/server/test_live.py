@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import threading
 from pathlib import Path
 from typing import Any
@@ -576,3 +577,26 @@ def test_a_paired_viewer_lists_its_phones_in_the_order_they_came(tmp_path: Path)
             while len(listed) < 2:
                 listed = [p["phone_id"] for p in _receive_until(viewer, "phones")["phones"]]
             assert listed == ["z-1", "a-3"]
+
+
+@pytest.mark.parametrize("mode", ["filesystem", "file"])
+def test_each_commit_mode_acknowledges_what_it_stored(tmp_path: Path, mode: str) -> None:
+    settings = Settings(
+        recordings=tmp_path / "recordings",
+        state_dir=tmp_path / "state",
+        web_dist=tmp_path / "no-web",
+        https=False,
+        commit_sync=mode,
+    )
+    client = TestClient(create_app(settings))
+    with client, client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone)
+        for seq in range(3):
+            phone.send_json(_batch(seq, 6 * seq, 6))
+        acked = -1
+        while acked < 2:
+            acked = _receive_until(phone, "ack")["seq"]
+        phone.send_json({"type": "trial_stop"})
+        _receive_until(phone, "trial_stopped")
+    stored = (tmp_path / "recordings" / trial_id / "samples.jsonl").read_text().splitlines()
+    assert [json.loads(line)["seq"] for line in stored] == [0, 1, 2]

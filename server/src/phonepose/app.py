@@ -61,6 +61,7 @@ def _limits(settings: Settings) -> LiveLimits:
         resume_window_s=settings.resume_window_s,
         max_batch_samples=settings.max_batch_samples,
         commit_interval_s=settings.commit_interval_s,
+        commit_sync=settings.commit_sync,
     )
 
 

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import calendar
 import contextlib
+import ctypes
+import ctypes.util
 import errno
 import io
 import json
@@ -42,10 +44,11 @@ import re
 import secrets
 import shutil
 import sqlite3
+import sys
 import threading
 import time
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -287,6 +290,7 @@ class TrialWriter:
         self.meta = meta
         self._size = size  # bytes of whole batches in the samples file
         self._descriptor: int | None = None
+        self._device: int | None = None  # the file system of the samples file, once opened
         self._closed = False
         self._broken: str | None = None  # set when a failed append could not be cut off
         # Batches accepted with sync=False and not yet written: (line, seq, samples, last_t
@@ -402,9 +406,15 @@ class TrialWriter:
     def _samples_file(self) -> int:
         """The samples file's descriptor, opened for appending on first use."""
         if self._descriptor is None:
-            self._descriptor = os.open(
+            descriptor = os.open(
                 self.folder / SAMPLES, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644
             )
+            try:
+                self._device = os.fstat(descriptor).st_dev
+            except OSError:
+                os.close(descriptor)
+                raise
+            self._descriptor = descriptor
         return self._descriptor
 
     def _write_pending(self) -> None:
@@ -458,6 +468,14 @@ class TrialWriter:
             self._broken = _storage_message("could not store the batch", error)
             raise ArchiveError(self._broken) from error
 
+    def _write_for_commit(self) -> int | None:
+        """Write the queued batches (not fsynced); the file system they are on, None if the
+        trial has no samples file or is closed (a close fsyncs its own)."""
+        if self._closed:
+            return None
+        self._write_pending()
+        return self._device if self._descriptor is not None else None
+
     def close(self, *, status: str = "complete", **fields: Any) -> dict[str, Any]:
         if status not in STATUSES:
             raise ValueError(f"unknown status {status!r}")
@@ -486,6 +504,84 @@ class TrialWriter:
                 _storage_message("could not write the trial metadata", error)
             ) from error
         self.archive._index_put(self.meta)
+
+
+def _load_syncfs() -> Callable[[int], int] | None:
+    """The C library's syncfs(2), where there is one (Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        function = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).syncfs
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = [ctypes.c_int]
+    function.restype = ctypes.c_int
+    return function
+
+
+_SYNCFS = _load_syncfs()
+COMMIT_MODES = ("filesystem", "file")
+
+
+def commit_mode_available(mode: str) -> bool:
+    """Can a commit round here make its batches durable the way ``mode`` says?"""
+    if mode not in COMMIT_MODES:
+        raise ValueError(f"unknown commit mode {mode!r}; known: {', '.join(COMMIT_MODES)}")
+    return mode == "file" or _SYNCFS is not None
+
+
+def _sync_filesystem(path: Path) -> None:
+    """Every write on the file system that holds ``path`` made durable: syncfs(2)."""
+    if _SYNCFS is None:
+        raise OSError(errno.ENOSYS, "syncfs is not available here")
+    descriptor = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        if _SYNCFS(descriptor) != 0:
+            number = ctypes.get_errno()
+            raise OSError(number, os.strerror(number))
+    finally:
+        os.close(descriptor)
+
+
+def commit(archive: Archive, writers: list[TrialWriter], mode: str = "file") -> dict[int, str]:
+    """On a storage thread: make the batches each writer queued durable; what failed (by
+    writer id) and why.
+
+    ``file``: each writer writes and fsyncs its own file. ``filesystem``: every writer writes,
+    then one syncfs of the archive's file system makes them all durable at once (one journal
+    commit for a hundred trials, where a hundred fsyncs each forced their own and their I/O
+    completions took the cores from the trackers). A trial on another file system, or every
+    trial when the syncfs fails or is not available here, is fsynced on its own, which also
+    says whose batches are not safe."""
+    problems: dict[int, str] = {}
+    separately: list[TrialWriter] = []
+    if mode == "filesystem" and _SYNCFS is not None:
+        try:
+            device = os.stat(archive.root).st_dev
+        except OSError:
+            device = None
+        together: list[TrialWriter] = []
+        for writer in writers:
+            try:
+                on = writer._write_for_commit()
+            except ArchiveError as error:
+                problems[id(writer)] = str(error)
+                continue
+            if on is not None:
+                (together if on == device else separately).append(writer)
+        if together:
+            try:
+                _sync_filesystem(archive.root)
+            except OSError:
+                separately += together
+    else:
+        separately = writers
+    for writer in separately:
+        try:
+            writer.sync()
+        except ArchiveError as error:
+            problems[id(writer)] = str(error)
+    return problems
 
 
 class Archive:

@@ -34,7 +34,7 @@ import orjson
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from phonepose import protocol
-from phonepose.archive import Archive, ArchiveError, TrialWriter
+from phonepose.archive import Archive, ArchiveError, TrialWriter, commit, commit_mode_available
 from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration, CalibrationError, calibrate
 from phonepose.core.samples import Samples
@@ -70,11 +70,12 @@ EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer befor
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
 MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
 REAP_INTERVAL_S = 1.0  # s between checks for timed-out phones and abandoned trials
-# Threads that fsync batches. An fsync takes milliseconds, and the file system commits
-# concurrent ones together, so a commit round spreads its fsyncs over a few threads; on the
-# event loop they would queue behind each other and stall every connection.
+# Threads that write and fsync batches: on the event loop a disk's stall would stall every
+# connection. With one fsync per trial, an fsync takes milliseconds and the file system
+# commits concurrent ones together, so a round spreads them over a few threads; with one
+# syncfs per round (the default on Linux), one thread writes them all and syncs once.
 STORAGE_THREADS = 16
-COMMIT_THREADS = 8  # storage threads one commit round spreads its fsyncs over
+COMMIT_THREADS = 8  # storage threads one commit round spreads its per-trial fsyncs over
 
 CLOSE_PROTOCOL_VERSION = 4002
 CLOSE_FORBIDDEN = 4003
@@ -99,6 +100,9 @@ class LiveLimits:
     # s between commit rounds: each writes and fsyncs what every phone sent since the last,
     # then acknowledges it (a ping or a trial_stop does not wait for the next round).
     commit_interval_s: float = 0.2
+    # How a round makes its batches durable (archive.commit): "filesystem", one syncfs of the
+    # archive's file system (Linux; elsewhere "file"), or "file", one fsync per trial.
+    commit_sync: str = "filesystem"
 
 
 def _now_ms() -> float:
@@ -351,6 +355,8 @@ class Hub:
         self.access_key = access_key or None
         self.phone_url = phone_url  # the phone page's URL, without the pair code
         self.limits = limits or LiveLimits()
+        wanted = self.limits.commit_sync
+        self._commit_mode = wanted if commit_mode_available(wanted) else "file"
         self.phones: dict[str, Phone] = {}
         self.viewers: set[Viewer] = set()
         self._audiences: dict[str, list[Viewer]] = {}  # phone → viewers it goes to (a cache)
@@ -1049,10 +1055,15 @@ class Hub:
             ]
             state.dirty.clear()
             writers = [trial.writer for _, trial, _, _ in batch]
-            shares = [writers[k::COMMIT_THREADS] for k in range(min(COMMIT_THREADS, len(writers)))]
+            mode = self._commit_mode
+            threads = 1 if mode == "filesystem" else COMMIT_THREADS
+            shares = [writers[k::threads] for k in range(min(threads, len(writers)))]
             problems: dict[int, str] = {}
             for found in await asyncio.gather(
-                *(loop.run_in_executor(self._storage, _sync_writers, share) for share in shares)
+                *(
+                    loop.run_in_executor(self._storage, commit, self.archive, share, mode)
+                    for share in shares
+                )
             ):
                 problems.update(found)
             for phone, trial, target, samples in batch:
@@ -1188,17 +1199,6 @@ class _Commits:
         finally:
             timer.cancel()
             self.gathering = None
-
-
-def _sync_writers(writers: list[TrialWriter]) -> dict[int, str]:
-    """On a storage thread: fsync each writer; what failed (by writer id) and why."""
-    problems: dict[int, str] = {}
-    for writer in writers:
-        try:
-            writer.sync()
-        except ArchiveError as error:
-            problems[id(writer)] = str(error)
-    return problems
 
 
 def _settle(waiter: asyncio.Future[None]) -> None:

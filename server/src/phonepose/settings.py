@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -95,6 +95,12 @@ class Settings(BaseModel):
         description="s between commit rounds: each writes and fsyncs the batches every phone "
         "sent since the last, then acknowledges them (acks come only after the fsync; a phone "
         "keeps what is not acknowledged)",
+    )
+    commit_sync: Literal["filesystem", "file"] = Field(
+        "filesystem",
+        description="how a commit round makes its batches durable: filesystem, one syncfs of "
+        "the archive's file system for every phone's batches (Linux; elsewhere file); file, "
+        "one fsync per trial",
     )
     tracker_workers: int | None = Field(
         None,
