@@ -25,12 +25,15 @@ import logging
 import multiprocessing
 import os
 import pickle
+import queue
 import select
 import socket
 import struct
+import sys
+import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
@@ -441,6 +444,9 @@ WORKER_NICENESS = 5  # how much lower a worker's CPU priority is than the server
 # s a revision may wait while batches keep a worker busy (its phone's viewers get the move's
 # correction and measurement that much later; its poses go on meanwhile)
 REVISION_DELAY_S = 1.0
+# s a revision runs before a batch that waits takes the worker's interpreter (its switch
+# interval; the default 5 ms is longer than most solves)
+REVISION_SLICE_S = 0.0005
 
 
 def _serve(connection: Connection) -> None:
@@ -450,7 +456,12 @@ def _serve(connection: Connection) -> None:
     A live update's pose is answered before its revision (a move's solve, milliseconds) is
     made. Revisions wait until no request does, at most REVISION_DELAY_S, and a trial's is
     made before its finish, a reopening or a replay. Its messages cover every pose the trial
-    was sent so far, and go out before any later pose of it."""
+    was sent so far, and go out before any later pose of it.
+
+    A revision runs on a thread of its own (:class:`_Reviser`), so that batches arriving
+    meanwhile do not wait for the solve: they take the interpreter from it every
+    REVISION_SLICE_S. The trial under revision waits: its requests are held, in order, until
+    the revision's answer is sent."""
     channel = socket.socket(fileno=os.dup(connection.fileno()))
     connection.close()
     channel.setblocking(True)
@@ -460,50 +471,110 @@ def _serve(connection: Connection) -> None:
         # The server's own process moves every phone's messages: when both want a core, it
         # goes first, and the trackers take what is left.
         os.nice(WORKER_NICENESS)
+    sys.setswitchinterval(REVISION_SLICE_S)
     trials: dict[str, TrialTracking] = {}
     # Trial → (the number of the update whose revision is due, since when), oldest first.
     later: dict[str, tuple[int, float]] = {}
     reader = _FrameReader()
-    poller = select.poll()
-    poller.register(channel, select.POLLIN)
+    sending = threading.Lock()  # the channel's frames, whole, from either thread
 
-    def revise(trial_id: str) -> None:
+    def send(answer: Any) -> None:
+        frame = _frame(answer)
+        with sending:
+            channel.sendall(frame)
+
+    reviser = _Reviser(send)
+    requests_waiting = select.poll()
+    requests_waiting.register(channel, select.POLLIN)
+    anything = select.poll()  # a request, or the reviser done
+    anything.register(channel, select.POLLIN)
+    anything.register(reviser.done, select.POLLIN)
+    held: list[Any] = []  # requests of the trial under revision, in order
+
+    def revise_here(trial_id: str) -> None:
         number, _ = later.pop(trial_id)
-        tracking = trials.get(trial_id)
-        try:
-            events = tracking.revise() if tracking is not None else []
-            answer: tuple[int, str, Any] = (number, _REVISED, events)
-        except Exception as error:
-            answer = (number, _REVISION_FAILED, f"{type(error).__name__}: {error}")
-        channel.sendall(_frame(answer))
+        send(_revision(trials.get(trial_id), number))
+
+    def serve(request: Any) -> None:
+        number, op, trial_id, args = request
+        live = op == _UPDATE and args[1] is not None
+        if trial_id in later and not live:
+            revise_here(trial_id)
+        answer = _answer(trials, request)
+        if answer is None:
+            return
+        value = answer[2]
+        if isinstance(value, Output) and value.revising:
+            if trial_id in later:
+                value.revising = False  # the revision due already covers this batch
+            else:
+                later[trial_id] = (number, time.monotonic())
+        send(answer)  # at once: a pose does not wait for others
 
     with contextlib.suppress(KeyboardInterrupt, OSError):  # Ctrl-C reaches the process group
         while True:
-            if later:
+            if later and reviser.trial_id is None:
                 oldest = next(iter(later))
                 overdue = time.monotonic() - later[oldest][1] >= REVISION_DELAY_S
-                if overdue or not _waiting(poller):
-                    revise(oldest)
-                    continue
+                if overdue or not _waiting(requests_waiting):
+                    number, _ = later.pop(oldest)
+                    reviser.start(oldest, trials.get(oldest), number)
+            ready = {descriptor for descriptor, _ in anything.poll()}
+            if reviser.done in ready:
+                reviser.finished()
+                for request in held:
+                    serve(request)
+                held.clear()
+            if channel.fileno() not in ready:
+                continue
             if not reader.receive(channel):
                 return
             for request in reader.frames():
                 if request is None:
                     return
-                number, op, trial_id, args = request
-                live = op == _UPDATE and args[1] is not None
-                if trial_id in later and not live:
-                    revise(trial_id)
-                answer = _answer(trials, request)
-                if answer is None:
-                    continue
-                value = answer[2]
-                if isinstance(value, Output) and value.revising:
-                    if trial_id in later:
-                        value.revising = False  # the revision due already covers this batch
-                    else:
-                        later[trial_id] = (number, time.monotonic())
-                channel.sendall(_frame(answer))  # at once: a pose does not wait for others
+                if request[2] == reviser.trial_id:
+                    held.append(request)
+                else:
+                    serve(request)
+
+
+def _revision(tracking: TrialTracking | None, number: int) -> tuple[int, str, Any]:
+    """The answer of a revision: its messages, or what went wrong."""
+    try:
+        return (number, _REVISED, tracking.revise() if tracking is not None else [])
+    except Exception as error:
+        return (number, _REVISION_FAILED, f"{type(error).__name__}: {error}")
+
+
+class _Reviser:
+    """A worker's thread for revisions: one at a time, its answer sent from the thread, then
+    ``done`` (a pipe's read end) readable for the worker's loop."""
+
+    def __init__(self, send: Callable[[Any], None]) -> None:
+        self._send = send
+        self.trial_id: str | None = None  # the trial under revision
+        self.done, self._signal = os.pipe()
+        self._jobs: queue.SimpleQueue[tuple[TrialTracking | None, int]] = queue.SimpleQueue()
+        threading.Thread(target=self._run, name="reviser", daemon=True).start()
+
+    def start(self, trial_id: str, tracking: TrialTracking | None, number: int) -> None:
+        self.trial_id = trial_id
+        self._jobs.put((tracking, number))
+
+    def finished(self) -> None:
+        """On the worker's loop, once ``done`` is readable: the trial takes requests again."""
+        os.read(self.done, 1)
+        self.trial_id = None
+
+    def _run(self) -> None:
+        while True:
+            tracking, number = self._jobs.get()
+            try:
+                self._send(_revision(tracking, number))
+            except OSError:  # the channel is gone: the worker's loop ends too
+                return
+            finally:
+                os.write(self._signal, b"x")
 
 
 def _waiting(poller: select.poll) -> bool:
