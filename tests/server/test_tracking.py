@@ -216,6 +216,68 @@ def test_a_revision_covers_every_pose_sent_before_it_and_measures_what_the_loop_
     assert final.result == expected_final.result
 
 
+def test_trials_sharing_a_worker_measure_what_the_loop_does_while_revisions_run_beside_them() -> (
+    None
+):
+    # One worker, two trials, their batches interleaved and sent at once: one trial's move is
+    # solved on the worker's revision thread while the other's batches are tracked, and a
+    # batch of the trial under revision waits for its revision, in order.
+    streams = {"a": _rows("l_shape", seed=3), "b": _rows("line_30cm", seed=11)}
+    batches = {
+        name: [rows[k : k + 6] for k in range(0, len(rows), 6)] for name, rows in streams.items()
+    }
+    specs = {name: TrialSpec(trial_id=name, phone_id=name, tracker_name="eskf") for name in streams}
+    expected: dict[str, tuple[list[Any], Any]] = {}
+    for name, spec in specs.items():
+        here = TrialTracking(spec)
+        measured = [
+            m for k, rows_k in enumerate(batches[name]) for m in _in_process(here, rows_k, k)
+        ]
+        final = here.finish()
+        measured += final.events
+        expected[name] = ([m for m in measured if m["type"] == "measurement"], final.result)
+
+    async def stream() -> dict[str, tuple[list[Any], Any]]:
+        pool = WorkerPool(1)
+        pool.start()
+        try:
+            seen: dict[str, list[tuple[int, list[Any]]]] = {name: [] for name in specs}
+            for spec in specs.values():
+                pool.open(spec)
+
+            async def one(name: str, seq: int, rows_k: list[dict[str, Any]]) -> None:
+                output = await pool.update(name, rows_k, seq=seq, received_ms=1.0)
+                assert output.pose is not None and orjson.loads(output.pose)["seq"] == seq
+                if output.revision is not None:
+                    seen[name].append((seq, await output.revision))
+
+            longest = max(len(b) for b in batches.values())
+            calls = [
+                one(name, k, batches[name][k])
+                for k in range(longest)
+                for name in specs
+                if k < len(batches[name])
+            ]
+            await asyncio.gather(*calls)
+            finals = {name: await pool.finish(name) for name in specs}
+            return {
+                name: (
+                    [m for _, ms in sorted(seen[name], key=lambda x: x[0]) for m in ms],
+                    finals[name],
+                )
+                for name in specs
+            }
+        finally:
+            pool.close()
+
+    with ThreadPoolExecutor(1) as thread:  # (the browser tests hold this thread's loop)
+        got = thread.submit(asyncio.run, stream()).result()
+    for name, (messages, final) in got.items():
+        measured = [m for m in messages + final.events if m["type"] == "measurement"]
+        assert measured and measured == expected[name][0], name
+        assert final.failed is None and final.result == expected[name][1], name
+
+
 def _in_process(here: TrialTracking, rows: list[dict[str, Any]], seq: int) -> list[Any]:
     output = here.update(samples_from_rows(rows), seq=seq, received_ms=1.0)
     return output.events + (here.revise() if output.revising else [])
