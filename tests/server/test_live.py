@@ -322,13 +322,18 @@ def test_visibility_marks_the_trial(client: TestClient, tmp_path: Path) -> None:
 # -- limits and pairing ------------------------------------------------------------------------
 
 
-def _client(tmp_path: Path, **settings: Any) -> TestClient:
-    base = Settings(
+def _settings(tmp_path: Path, **fields: Any) -> Settings:
+    return Settings(
         recordings=tmp_path / "recordings",
         state_dir=tmp_path / "state",
         web_dist=tmp_path / "no-web",
         https=False,
+        **fields,
     )
+
+
+def _client(tmp_path: Path, **settings: Any) -> TestClient:
+    base = _settings(tmp_path)
     app = create_app(base)
     hub: Hub = app.state.hub
     for name, value in settings.items():
@@ -581,14 +586,7 @@ def test_a_paired_viewer_lists_its_phones_in_the_order_they_came(tmp_path: Path)
 
 @pytest.mark.parametrize("mode", ["filesystem", "file"])
 def test_each_commit_mode_acknowledges_what_it_stored(tmp_path: Path, mode: str) -> None:
-    settings = Settings(
-        recordings=tmp_path / "recordings",
-        state_dir=tmp_path / "state",
-        web_dist=tmp_path / "no-web",
-        https=False,
-        commit_sync=mode,
-    )
-    client = TestClient(create_app(settings))
+    client = TestClient(create_app(_settings(tmp_path, commit_sync=mode)))
     with client, client.websocket_connect("/ws/phone") as phone:
         trial_id = _open_trial(phone)
         for seq in range(3):
