@@ -65,6 +65,10 @@ TRAJECTORIES: tuple[str, ...] = (
     "figure8_tilt",
     "rotation_in_place",
 )
+# Motions beyond the thesis's kind, for the families of ``core.families``: a fast push and
+# turn, a slow 20 s push, and free waving with no rest between the first and the last rest.
+MORE_TRAJECTORIES: tuple[str, ...] = ("fast_move", "slow_long", "free_wave")
+ALL_TRAJECTORIES: tuple[str, ...] = (*TRAJECTORIES, *MORE_TRAJECTORIES)
 CALIBRATION_METHODS: tuple[str, ...] = ("four-pose", "six-face")
 
 # --- error ranges of draw_phone (uniform draws unless said otherwise) ---
@@ -121,6 +125,23 @@ ROTATION_IN_PLACE_DEG = 180.0  # deg of yaw
 ROTATION_IN_PLACE_DURATION = 4.0  # s
 PATH_LENGTH_RATE_HZ = 1000.0  # Hz, grid on which path lengths are integrated
 
+FAST_MOVE_LENGTH = 0.5  # m, along world x
+FAST_MOVE_PEAK_ACCELERATION = 5.0  # m/s², of the minimum-jerk push (5.77 L / T²)
+FAST_MOVE_PEAK_RATE = 6.0  # rad/s, of the yaw turn made during it (1.875 θ / T)
+SLOW_LONG_LENGTH = 1.0  # m
+SLOW_LONG_DURATION = 20.0  # s
+WAVE_DURATION = 20.0  # s, of free waving (a family draws 10–60)
+WAVE_RAMP = 1.0  # s, the wave fades in and out over this (minimum jerk)
+WAVE_SINUSOIDS = 4  # per position axis and per rotation axis
+WAVE_FREQUENCY_RANGE = (0.2, 1.2)  # Hz
+WAVE_AMPLITUDE_RANGE = (0.01, 0.06)  # m, per sinusoid (≤ ~3.5 m/s² each)
+WAVE_ANGLE_RANGE = (0.05, 0.4)  # rad, per sinusoid (≤ ~3 rad/s each)
+TAP_PEAK_RANGE = (0.5, 2.0)  # m/s², a finger's tap during a rest
+TAP_DURATION_RANGE = (0.02, 0.05)  # s, one full period of its sinusoidal push and pull
+TREMOR_NOISE_BAND = (6.0, 14.0)  # Hz, band-limited tremor (many sinusoids of random phase)
+TREMOR_NOISE_SINUSOIDS = 24  # per position axis
+_FAMILY_STREAM = 3  # SeedSequence key of a variation's own draws (waves, taps)
+
 # --- calibration ---
 POSE_HOLD = 4.0  # s, each static pose
 POSE_MOVE_DURATION = 1.5  # s, the hand move between two poses
@@ -159,6 +180,31 @@ _CALIBRATION_SEQUENCES: dict[str, tuple[str, ...]] = {
 _PHONE_STREAM = 0  # SeedSequence keys keep the phone, run and calibration draws independent
 _RUN_STREAM = 1
 _CALIBRATION_STREAM = 2
+
+
+@dataclass(frozen=True)
+class Variation:
+    """How a run departs from the scripted defaults (every default is today's script).
+
+    Families of motion (``core.families``) draw these from wide ranges: rest lengths, the
+    hand's tremor and sway, move speed, taps during rests, the browser's rounding and drops.
+    """
+
+    rest_before: float = REST_BEFORE  # s
+    rest_after: float = REST_AFTER  # s
+    rest_between: float = REST_BETWEEN  # s
+    speed: float = 1.0  # –, scripted move durations are divided by this
+    tremor_scale: float = 1.0  # –, × the tremor sinusoids' amplitudes
+    tremor_noise: float = 0.0  # m/s², RMS per axis of band-limited (6–14 Hz) tremor
+    sway_scale: float = 1.0  # –, × the sway sinusoids' amplitudes (position and angle)
+    taps: int = 0  # taps during rests
+    wave_duration: float = WAVE_DURATION  # s, free_wave only
+    accelerometer_rounding: float = ACCELEROMETER_ROUNDING  # m/s², 0: none
+    gyroscope_rounding_deg: float = GYROSCOPE_ROUNDING_DEG  # deg/s, 0: none
+    drop_scale: float = 1.0  # –, × the phone's chance of a dropped burst
+
+
+DEFAULT_VARIATION = Variation()
 
 Vector3 = tuple[float, float, float]
 Matrix3 = tuple[Vector3, Vector3, Vector3]
@@ -492,7 +538,7 @@ def _draw_sinusoids(
     return frequency, amplitude, phase
 
 
-def _draw_hand(rng: np.random.Generator) -> _HandDraw:
+def _draw_hand(rng: np.random.Generator, variation: Variation = DEFAULT_VARIATION) -> _HandDraw:
     """Sway and tremor of a hand holding the phone "still"."""
     position_axes: list[TimeFunction] = []
     description: dict[str, object] = {}
@@ -503,6 +549,7 @@ def _draw_hand(rng: np.random.Generator) -> _HandDraw:
         f2, a2, p2 = _draw_sinusoids(
             rng, HAND_TREMOR_SINUSOIDS, HAND_TREMOR_FREQUENCY_RANGE, HAND_TREMOR_AMPLITUDE_RANGE
         )
+        a1, a2 = a1 * variation.sway_scale, a2 * variation.tremor_scale
         position_axes.append(
             _sinusoids(np.concatenate([f1, f2]), np.concatenate([a1, a2]), np.concatenate([p1, p2]))
         )
@@ -518,6 +565,7 @@ def _draw_hand(rng: np.random.Generator) -> _HandDraw:
         f2, a2, p2 = _draw_sinusoids(
             rng, HAND_TREMOR_ANGLE_SINUSOIDS, HAND_TREMOR_FREQUENCY_RANGE, HAND_TREMOR_ANGLE_RANGE
         )
+        a1, a2 = a1 * variation.sway_scale, a2 * variation.tremor_scale
         rotations.append(
             _Rotation(
                 np.eye(3)[index],
@@ -549,75 +597,207 @@ def _held_tilt() -> tuple[_Rotation, ...]:
     )
 
 
-def _script(trajectory: str) -> _Motion:
-    """The scripted (hand-free) motion of a trajectory, script time 0 = first sample."""
-    start = REST_BEFORE
+def _script(
+    trajectory: str,
+    variation: Variation = DEFAULT_VARIATION,
+    rng: np.random.Generator | None = None,
+) -> _Motion:
+    """The scripted (hand-free) motion of a trajectory, script time 0 = first sample.
+
+    ``rng`` draws the free wave (only that trajectory uses it)."""
+    if trajectory in MORE_TRAJECTORIES:
+        return _more_script(trajectory, variation, rng or np.random.default_rng(0))
+    start = variation.rest_before
+    rest_after = variation.rest_after
+    speed = variation.speed
     if trajectory == "semicircle":
         # World x along the chord; the device x axis is tangent to the arc: yaw = π/2 − φ.
-        end = start + SEMICIRCLE_DURATION
-        phase = _semicircle_phase(start, SEMICIRCLE_DURATION)
+        end = start + (SEMICIRCLE_DURATION / speed)
+        phase = _semicircle_phase(start, (SEMICIRCLE_DURATION / speed))
 
         def yaw(t: Array) -> tuple[Array, Array, Array]:
             phi, dphi, ddphi = phase(t)
             return np.pi / 2 - phi, -dphi, -ddphi
 
         return _Motion(
-            (_semicircle(start, SEMICIRCLE_DURATION, SEMICIRCLE_RADIUS),),
+            (_semicircle(start, (SEMICIRCLE_DURATION / speed), SEMICIRCLE_RADIUS),),
             (_Rotation(_Z_AXIS, yaw), *_held_tilt()),
             ((start, end),),
-            end + REST_AFTER,
+            end + rest_after,
         )
     if trajectory in ("line_1m", "line_30cm"):
         # Device x (to the right of the screen) along world x, the direction of the move.
         length, duration = (
-            (1.0, LINE_1M_DURATION) if trajectory == "line_1m" else (0.3, LINE_30CM_DURATION)
+            (1.0, LINE_1M_DURATION / speed)
+            if trajectory == "line_1m"
+            else (0.3, LINE_30CM_DURATION / speed)
         )
         end = start + duration
         return _Motion(
             (_line(start, duration, (length, 0.0, 0.0)),),
             _held_tilt(),
             ((start, end),),
-            end + REST_AFTER,
+            end + rest_after,
         )
     if trajectory == "l_shape":
-        first_end = start + L_SHAPE_DURATIONS[0]
-        second_start = first_end + REST_BETWEEN
-        second_end = second_start + L_SHAPE_DURATIONS[1]
+        first_end = start + (L_SHAPE_DURATIONS[0] / speed)
+        second_start = first_end + variation.rest_between
+        second_end = second_start + (L_SHAPE_DURATIONS[1] / speed)
         return _Motion(
             (
-                _line(start, L_SHAPE_DURATIONS[0], L_SHAPE_LEGS[0]),
-                _line(second_start, L_SHAPE_DURATIONS[1], L_SHAPE_LEGS[1]),
+                _line(start, (L_SHAPE_DURATIONS[0] / speed), L_SHAPE_LEGS[0]),
+                _line(second_start, (L_SHAPE_DURATIONS[1] / speed), L_SHAPE_LEGS[1]),
             ),
             _held_tilt(),
             ((start, first_end), (second_start, second_end)),
-            second_end + REST_AFTER,
+            second_end + rest_after,
         )
     if trajectory == "figure8_tilt":
-        end = start + FIGURE8_DURATION
-        phase = _angle_step(start, FIGURE8_DURATION, 2.0 * np.pi)
+        end = start + (FIGURE8_DURATION / speed)
+        phase = _angle_step(start, (FIGURE8_DURATION / speed), 2.0 * np.pi)
         roll = _phase_sinusoid(phase, FIGURE8_TILT_DEG[0] * DEG, 1.0)
         pitch = _phase_sinusoid(phase, FIGURE8_TILT_DEG[1] * DEG, 2.0)
         return _Motion(
-            (_figure8(start, FIGURE8_DURATION, FIGURE8_SIZE),),
+            (_figure8(start, (FIGURE8_DURATION / speed), FIGURE8_SIZE),),
             (*_held_tilt(), _Rotation(_Y_AXIS, roll), _Rotation(_X_AXIS, pitch)),
             ((start, end),),
-            end + REST_AFTER,
+            end + rest_after,
         )
     if trajectory == "rotation_in_place":
-        end = start + ROTATION_IN_PLACE_DURATION
+        end = start + (ROTATION_IN_PLACE_DURATION / speed)
         return _Motion(
             (),
             (
                 _Rotation(
                     _Z_AXIS,
-                    _angle_step(start, ROTATION_IN_PLACE_DURATION, ROTATION_IN_PLACE_DEG * DEG),
+                    _angle_step(
+                        start, (ROTATION_IN_PLACE_DURATION / speed), ROTATION_IN_PLACE_DEG * DEG
+                    ),
                 ),
                 *_held_tilt(),
             ),
             ((start, end),),
-            end + REST_AFTER,
+            end + rest_after,
         )
     raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {TRAJECTORIES}")
+
+
+def _more_script(trajectory: str, variation: Variation, rng: np.random.Generator) -> _Motion:
+    """The motions of :data:`MORE_TRAJECTORIES` (device x along world x at the start)."""
+    start = variation.rest_before
+    if trajectory == "fast_move":
+        # A push of L at the peak acceleration, and a yaw turn at the peak rate meanwhile.
+        duration = math.sqrt(5.77 * FAST_MOVE_LENGTH / FAST_MOVE_PEAK_ACCELERATION)
+        duration /= variation.speed
+        turn = FAST_MOVE_PEAK_RATE * duration / 1.875
+        end = start + duration
+        return _Motion(
+            (_line(start, duration, (FAST_MOVE_LENGTH, 0.0, 0.0)),),
+            (_Rotation(_Z_AXIS, _angle_step(start, duration, turn)), *_held_tilt()),
+            ((start, end),),
+            end + variation.rest_after,
+        )
+    if trajectory == "slow_long":
+        duration = SLOW_LONG_DURATION / variation.speed
+        end = start + duration
+        return _Motion(
+            (_line(start, duration, (SLOW_LONG_LENGTH, 0.0, 0.0)),),
+            _held_tilt(),
+            ((start, end),),
+            end + variation.rest_after,
+        )
+    if trajectory == "free_wave":
+        duration = variation.wave_duration
+        end = start + duration
+        axes: list[TimeFunction] = []
+        for _ in range(3):
+            f, a, p = _draw_sinusoids(
+                rng, WAVE_SINUSOIDS, WAVE_FREQUENCY_RANGE, WAVE_AMPLITUDE_RANGE
+            )
+            axes.append(_faded(_sinusoids(f, a, p), start, end))
+        rotations = []
+        for axis in (_Z_AXIS, _X_AXIS, _Y_AXIS):
+            f, a, p = _draw_sinusoids(rng, WAVE_SINUSOIDS, WAVE_FREQUENCY_RANGE, WAVE_ANGLE_RANGE)
+            rotations.append(_Rotation(axis, _faded(_sinusoids(f, a, p), start, end)))
+        return _Motion(
+            (_vector_sinusoids(axes),),
+            (*rotations, *_held_tilt()),
+            ((start, end),),
+            end + variation.rest_after,
+        )
+    raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {ALL_TRAJECTORIES}")
+
+
+def _faded(function: TimeFunction, start: float, end: float) -> TimeFunction:
+    """``function`` × an envelope that rises from 0 to 1 over :data:`WAVE_RAMP` s after
+    ``start`` and falls back to 0 before ``end`` (minimum jerk): still outside, smooth inside."""
+
+    def faded(t: Array) -> tuple[Array, Array, Array]:
+        value, rate, accel = function(t)
+        rise, rise_1, rise_2 = minimum_jerk(t, start, WAVE_RAMP)
+        fall, fall_1, fall_2 = minimum_jerk(t, end - WAVE_RAMP, WAVE_RAMP)
+        envelope, envelope_1, envelope_2 = rise - fall, rise_1 - fall_1, rise_2 - fall_2
+        return (
+            envelope * value,
+            envelope_1 * value + envelope * rate,
+            envelope_2 * value + 2.0 * envelope_1 * rate + envelope * accel,
+        )
+
+    return faded
+
+
+def _tremor_noise(rng: np.random.Generator, rms: float) -> TimeFunction:
+    """Band-limited random tremor: per axis many sinusoids over :data:`TREMOR_NOISE_BAND` of
+    equal amplitude and random phase, scaled to an acceleration RMS of ``rms`` m/s²."""
+    axes: list[TimeFunction] = []
+    for _ in range(3):
+        frequency = rng.uniform(*TREMOR_NOISE_BAND, size=TREMOR_NOISE_SINUSOIDS)
+        phase = rng.uniform(0.0, 2.0 * np.pi, size=TREMOR_NOISE_SINUSOIDS)
+        omega_squared = (2.0 * np.pi * frequency) ** 2
+        # RMS of Σ A ω² sin(·) is A √(Σ ω⁴ / 2).
+        amplitude = rms / math.sqrt(float(np.sum(omega_squared**2)) / 2.0)
+        axes.append(_sinusoids(frequency, np.full(frequency.shape, amplitude), phase))
+    return _vector_sinusoids(axes)
+
+
+def _tap(start: float, duration: float, peak: float, direction: Array) -> TimeFunction:
+    """A finger's tap: a(τ) = peak sin(2π τ / d) along ``direction`` for one period d, so
+    the velocity returns to zero and the phone ends ``peak d² / 2π`` further."""
+    omega = 2.0 * np.pi / duration
+    unit = direction / np.linalg.norm(direction)
+
+    def function(t: Array) -> tuple[Array, Array, Array]:
+        tau = np.clip(t - start, 0.0, duration)
+        inside = (t > start) & (t < start + duration)
+        a = np.where(inside, peak * np.sin(omega * tau), 0.0)
+        v = np.where(inside, peak / omega * (1.0 - np.cos(omega * tau)), 0.0)
+        p = peak / omega * (tau - np.sin(omega * tau) / omega)
+        return p[:, None] * unit, v[:, None] * unit, a[:, None] * unit
+
+    return function
+
+
+def _with_variation(
+    motion: _Motion, variation: Variation, rng: np.random.Generator
+) -> tuple[_Motion, list[dict[str, float]]]:
+    """Band-limited tremor and taps added to a motion (drawn from the variation's stream)."""
+    translations = list(motion.translations)
+    if variation.tremor_noise > 0.0:
+        translations.append(_tremor_noise(rng, variation.tremor_noise))
+    taps: list[dict[str, float]] = []
+    rests = _rests(motion.moves, motion.duration)
+    for _ in range(variation.taps):
+        rest_start, rest_end = rests[int(rng.integers(len(rests)))]
+        duration = float(rng.uniform(*TAP_DURATION_RANGE))
+        if rest_end - rest_start < duration + 0.2:
+            continue
+        start = float(rng.uniform(rest_start + 0.1, rest_end - duration - 0.1))
+        peak = float(rng.uniform(*TAP_PEAK_RANGE))
+        direction = np.array([*rng.normal(0.0, 0.3, 2), 1.0])  # mostly into the screen
+        translations.append(_tap(start, duration, peak, direction))
+        taps.append({"start_s": start, "duration_s": duration, "peak_m_s2": peak})
+    changed = _Motion(tuple(translations), motion.rotations, motion.moves, motion.duration)
+    return changed, taps
 
 
 def _with_hand(motion: _Motion, hand: _HandDraw) -> _Motion:
@@ -662,7 +842,12 @@ def _describe_moves(motion: _Motion) -> list[dict[str, object]]:
 
 
 def _delivery_times(
-    duration: float, rate_hz: float, phone: PhoneErrors, rng: np.random.Generator, ideal: bool
+    duration: float,
+    rate_hz: float,
+    phone: PhoneErrors,
+    rng: np.random.Generator,
+    ideal: bool,
+    drop_scale: float = 1.0,
 ) -> tuple[Array, list[list[float]]]:
     """Event times (s, strictly increasing, first at 0) and the dropped gaps [[t0, t1], …]."""
     period = 1.0 / rate_hz
@@ -676,7 +861,7 @@ def _delivery_times(
     t = t + jitter
     keep = np.ones(count, dtype=bool)
     gaps: list[list[float]] = []
-    starts = np.flatnonzero(rng.random(count) < phone.drop_probability)
+    starts = np.flatnonzero(rng.random(count) < phone.drop_probability * drop_scale)
     lengths = rng.uniform(*DROP_GAP_RANGE, size=starts.shape[0])
     for start, length in zip(starts, lengths, strict=True):
         if start == 0 or not keep[start]:
@@ -709,8 +894,9 @@ def _measure(
 
 
 def round_to_step(values: Array, step: float) -> Array:
-    """Round to the nearest multiple of step (Chromium's privacy rounding)."""
-    return np.round(np.asarray(values, dtype=np.float64) / step) * step
+    """Round to the nearest multiple of step (Chromium's privacy rounding); 0: unrounded."""
+    values = np.asarray(values, dtype=np.float64)
+    return np.round(values / step) * step if step > 0.0 else values
 
 
 def round_orientation_like_browser(orientation: Array) -> Array:
@@ -804,11 +990,13 @@ def _render(
     rate_hz: float,
     ideal: bool,
     rng: np.random.Generator,
+    variation: Variation = DEFAULT_VARIATION,
 ) -> tuple[Samples, Truth, dict[str, object]]:
     """Sample the motion at delivery times through the phone's sensors and the browser."""
     if not rate_hz > 0.0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    t, gaps = _delivery_times(motion.duration, rate_hz, phone, rng, ideal)
+    t, gaps = _delivery_times(motion.duration, rate_hz, phone, rng, ideal, variation.drop_scale)
+    acc_step, gyro_step = variation.accelerometer_rounding, variation.gyroscope_rounding_deg
     kinematics = _evaluate(motion, t)
     truth = Truth(
         position=kinematics.position - kinematics.position[0],
@@ -823,10 +1011,10 @@ def _render(
     else:
         os_unrounded = _os_orientation(motion, phone, rng, t)
         gravity_device = STANDARD_GRAVITY * quat.rotate(quat.conjugate(os_unrounded), UP)
-        linear_acceleration = round_to_step(accelerometer - gravity_device, ACCELEROMETER_ROUNDING)
+        linear_acceleration = round_to_step(accelerometer - gravity_device, acc_step)
         os_orientation = quat.canonical(round_orientation_like_browser(os_unrounded))
-        accelerometer = round_to_step(accelerometer, ACCELEROMETER_ROUNDING)
-        gyroscope = round_to_step(gyroscope / DEG, GYROSCOPE_ROUNDING_DEG) * DEG
+        accelerometer = round_to_step(accelerometer, acc_step)
+        gyroscope = round_to_step(gyroscope / DEG, gyro_step) * DEG
     samples = Samples.create(t, accelerometer, gyroscope, os_orientation, linear_acceleration)
     metadata: dict[str, object] = {
         "rate_hz": rate_hz,
@@ -840,8 +1028,8 @@ def _render(
         "rounding": None
         if ideal
         else {
-            "accelerometer_m_s2": ACCELEROMETER_ROUNDING,
-            "gyroscope_deg_s": GYROSCOPE_ROUNDING_DEG,
+            "accelerometer_m_s2": acc_step,
+            "gyroscope_deg_s": gyro_step,
             "orientation_deg": ORIENTATION_ROUNDING_DEG,
         },
         "dropped_gaps": gaps,
@@ -870,8 +1058,9 @@ def simulate(
     ideal: bool = False,
     hand: bool = True,
     phone: PhoneErrors | None = None,
+    variation: Variation | None = None,
 ) -> Recording:
-    """A recording of one scripted trajectory (see :data:`TRAJECTORIES`) with its truth.
+    """A recording of one scripted trajectory (see :data:`ALL_TRAJECTORIES`) with its truth.
 
     ``phone`` defaults to ``draw_phone(seed)``; ``ideal=True`` turns off every error (sensor,
     hand, jitter, drops, rounding, OS) and samples at exactly ``rate_hz``; ``hand=False`` is a
@@ -884,21 +1073,30 @@ def simulate(
     Metadata: ``trajectory``, ``seed``, ``errors`` (the phone's draw), ``hand`` (its draw or
     None), ``moves`` (start_s, end_s, displacement_m, path_length_m, rotation_deg), ``rests``.
     """
-    if trajectory not in TRAJECTORIES:
-        raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {TRAJECTORIES}")
+    if trajectory not in ALL_TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {ALL_TRAJECTORIES}")
+    variation = variation or DEFAULT_VARIATION
     phone = _choose_phone(seed, ideal, phone)
-    rng = np.random.default_rng([seed, _RUN_STREAM, TRAJECTORIES.index(trajectory)])
-    motion = _script(trajectory)
+    index = ALL_TRAJECTORIES.index(trajectory)
+    rng = np.random.default_rng([seed, _RUN_STREAM, index])
+    own = np.random.default_rng([seed, _FAMILY_STREAM, index])  # waves, taps, tremor noise
+    motion = _script(trajectory, variation, own)
     hand_description: dict[str, object] | None = None
+    taps: list[dict[str, float]] = []
     if hand and not ideal:
-        hand_draw = _draw_hand(rng)
+        hand_draw = _draw_hand(rng, variation)
         motion = _with_hand(motion, hand_draw)
         hand_description = hand_draw.description
-    samples, truth, metadata = _render(motion, phone=phone, rate_hz=rate_hz, ideal=ideal, rng=rng)
+        motion, taps = _with_variation(motion, variation, own)
+    samples, truth, metadata = _render(
+        motion, phone=phone, rate_hz=rate_hz, ideal=ideal, rng=rng, variation=variation
+    )
     metadata = {
         "trajectory": trajectory,
         "seed": seed,
         **metadata,
+        "variation": asdict(variation),
+        "taps": taps,
         "hand": hand_description,
         "moves": _describe_moves(motion),
         "rests": _rests(motion.moves, motion.duration),
