@@ -104,6 +104,8 @@ def _segment_json(segment: Segment, t: Array, frame: StartFrame) -> dict[str, An
         "distance_m": distance,
         "path_length_m": segment.path_length,
     }
+    if segment.unresolved is not None:
+        out["unresolved"] = segment.unresolved
     if np.all(np.isfinite(covariance)):
         sigma_axes = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
         # 1σ of the distance: the covariance projected on the direction moved.

@@ -315,10 +315,12 @@ class TrialTracking:
             )
         else:
             distance_sigma, axes_sigma = None, None
+        unresolved = {} if segment.unresolved is None else {"unresolved": segment.unresolved}
         return {
             "type": "measurement",
             "phone_id": self.spec.phone_id,
             "trial_id": self.trial_id,
+            **unresolved,
             "index": len(self.measurements),
             "t_start": round(float(times[segment.start]), 4),
             "t_end": round(float(times[segment.stop - 1]), 4),

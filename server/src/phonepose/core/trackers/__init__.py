@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from phonepose.core.bounds import BoundSettings
 from phonepose.core.move_smoother import SmootherSettings
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestSettings
@@ -56,6 +57,8 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             correction="error_state",
             rest=HAND_RESTS,
             smoother=ESKF_SMOOTHER,
+            bounds=BoundSettings(),
+            end_rest=0.3,
         ),
     ),
     "smoother": (

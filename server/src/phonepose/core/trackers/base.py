@@ -82,6 +82,8 @@ class Segment:
     displacement: Array  # (3,) m, world
     displacement_sigma: Array  # (3, 3) m², covariance of the displacement; NaN if unknown
     path_length: float  # m
+    # Why the move has no measurement (the tracker held it: ``core.bounds``), or None.
+    unresolved: str | None = None
 
 
 @dataclass(frozen=True)

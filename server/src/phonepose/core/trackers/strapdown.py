@@ -28,6 +28,7 @@ import numpy as np
 
 from phonepose.core import quaternion as quat
 from phonepose.core.attitude import level, two_sided
+from phonepose.core.bounds import BoundSettings, bound_move, dead_reckoning_weight
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
 from phonepose.core.move_smoother import SmootherSettings, smooth_move
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
@@ -84,8 +85,9 @@ class _Tail:
     base: Array  # m, the held position they start from
     offset: Array  # m/s², the world offset taken out of the acceleration
     turn: Array | None  # running filter → held orientation; None while the rest lasts
-    velocity: Array  # m/s, at row done − 1
-    position: Array  # m, relative to base, at row done − 1
+    velocity: Array  # m/s, at row done − 1 (as integrated, before any bound)
+    position: Array  # m, relative to base, at row done − 1 (as integrated)
+    since: float = 0.0  # s, time of the rest's last sample: the bound's clock starts there
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,7 @@ class StrapdownSettings:
     velocity_gate: float = 0.06  # m/s; a candidate rest reached faster than this is a cruise
     acceleration_gate: float = 0.15  # m/s², same for its acceleration against the last rest
     long_rest: float = 1.5  # s; a candidate this long is a rest whatever the gates say
+    end_rest: float | None = None  # s; so is one this long that the recording ends in
     minimum_move: float = 0.5  # s; a shorter stir between two rests moves nothing
     two_sided_attitude: bool = True  # re-integrate each move's attitude from both rests
     # x-io's detector: moving while |f_world − g z|, smoothed, > threshold, widened by a margin.
@@ -125,6 +128,8 @@ class StrapdownSettings:
     # Fusion's levelling gain: lower, it leaves the calibration's tilt in the rests (missed).
     xio_fusion_gain: float = 0.5  # –, x-io Gait-Tracking's setting
     gates: bool = True  # check candidate rests against the velocity since the last rest
+    # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
+    bounds: BoundSettings | None = None
 
 
 class _Imufusion:
@@ -525,19 +530,27 @@ class StrapdownTracker(Tracker):
         self._position[start:stop] = position
         self._velocity[start:stop] = 0.0
 
-    def _gate(self, last: tuple[int, int], candidate: tuple[int, int]) -> bool | None:
+    def _gate(
+        self, last: tuple[int, int], candidate: tuple[int, int], final: bool = False
+    ) -> bool | None:
         """Is this candidate a real rest after the move from ``last``? None: not known yet.
 
         A cruise in the middle of a smooth move looks still to the sensors; the velocity
         integrated since the last rest, and the acceleration against that rest's offset,
-        tell them apart. A candidate that lasts ``long_rest`` s is a rest whatever they say.
+        tell them apart. A candidate that lasts ``long_rest`` s is a rest whatever they say,
+        and so is one of ``end_rest`` s that the recording ends in (``final``: a trial is
+        stopped with the phone held still, not in the middle of a cruise).
         """
         s = self.settings
         n = self._t.shape[0]
         start, _ = self._trim(*candidate)
         closed = candidate[1] < n
-        long = self._t[candidate[1] - 1] - self._t[candidate[0]] >= s.long_rest
-        if long or not s.gates:
+        lasted = self._t[candidate[1] - 1] - self._t[candidate[0]]
+        if lasted >= s.long_rest or not s.gates:
+            return True
+        # The flags of the last fraction of a second are not final when the recording ends.
+        ending = self._t[n - 1] - self._t[candidate[1] - 1] <= s.rest.window
+        if final and ending and s.end_rest is not None and lasted >= s.end_rest:
             return True
         window_stop = self._first_window_stop(start)
         if window_stop >= n and not closed:
@@ -605,7 +618,7 @@ class StrapdownTracker(Tracker):
         last = (last_start, by_start.get(last_start, last_start + 1))
         following = bisect.bisect_right(candidates, last_start, key=lambda c: c[0])
         for candidate in candidates[following:]:
-            verdict = self._gate(self._trim(*last), candidate)
+            verdict = self._gate(self._trim(*last), candidate, final)
             if verdict is None:
                 break
             if not verdict:
@@ -642,6 +655,14 @@ class StrapdownTracker(Tracker):
         velocity = backwards[::-1]
         steps = 0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t)[:, None]
         position = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+        bounds = self.settings.bounds
+        if bounds is not None:
+            # Relative to the rest, weighed by the time before it (``core.bounds``); the start
+            # stays the origin.
+            weight = dead_reckoning_weight(t[-1] - t, bounds)[:, None]
+            position = position[-1] + weight * (position - position[-1])
+            position -= position[0]
+            velocity = weight * velocity
         self._position[: first_start + 1] = position
         self._velocity[: first_start + 1] = velocity
 
@@ -686,8 +707,14 @@ class StrapdownTracker(Tracker):
             solution = linear_dedrift(t, acceleration)
         else:
             solution = map_dedrift(t, acceleration, rotation, self._speed[move], change, s.drift)
-        self._position[move] = base + solution.position
-        self._velocity[move] = solution.velocity
+        covariance, unresolved = self._write_move(
+            first,
+            next_start,
+            base,
+            solution.position,
+            solution.velocity,
+            solution.displacement_covariance,
+        )
         end = self._position[next_start].copy()
         self._hold(next_start, self._t.shape[0], end)
         path = float(np.sum(np.linalg.norm(np.diff(self._position[move], axis=0), axis=1)))
@@ -695,8 +722,9 @@ class StrapdownTracker(Tracker):
             start=first,
             stop=next_start + 1,
             displacement=end - base,
-            displacement_sigma=solution.displacement_covariance,
+            displacement_sigma=covariance,
             path_length=path,
+            unresolved=unresolved,
         )
 
     def _rounding_step(self, window: slice) -> float:
@@ -733,14 +761,18 @@ class StrapdownTracker(Tracker):
         span = min(s.boundary_search, 0.5 * (t[rest_stop - 1] - t[rest_start]))
         cut = int(np.searchsorted(t, t[rest_stop - 1] - span, side="left"))
         cut = min(max(cut, rest_start + 1), rest_stop - 1)
-        d = self._smoothed_deviation(cut, rest_stop, slice(rest_start, cut))
-        inside = np.flatnonzero(d <= s.boundary_threshold)
-        stop = cut + int(inside[-1]) + 1 if inside.size else cut + 1
+        stop = rest_stop
+        if cut > rest_start:  # a rest of a sample or two has no part to refer to
+            d = self._smoothed_deviation(cut, rest_stop, slice(rest_start, cut))
+            inside = np.flatnonzero(d <= s.boundary_threshold)
+            stop = cut + int(inside[-1]) + 1 if inside.size else cut + 1
         # The rest after: its first part, against the part after that (what exists of it).
         until = min(next_stop, int(np.searchsorted(t, t[next_start] + 2.0 * s.end_window)))
         span = min(s.boundary_search, 0.5 * (t[until - 1] - t[next_start]))
         cut = int(np.searchsorted(t, t[next_start] + span, side="right"))
         cut = max(min(cut, until - 1), next_start + 1)
+        if cut >= until:
+            return stop, next_start
         d = self._smoothed_deviation(next_start, cut, slice(cut, until))
         inside = np.flatnonzero(d <= s.boundary_threshold)
         start = next_start + int(inside[0]) if inside.size else cut - 1
@@ -792,8 +824,14 @@ class StrapdownTracker(Tracker):
         self._orientation_final[a : next_start + 1] = move.orientation[: next_start - a + 1]
         self._orientation_final[next_start:] = move.orientation[next_start - a]
         local = slice(first - a, next_start - a + 1)
-        self._position[first : next_start + 1] = base + move.position[local]
-        self._velocity[first : next_start + 1] = move.velocity[local]
+        covariance, unresolved = self._write_move(
+            first,
+            next_start,
+            base,
+            move.position[local],
+            move.velocity[local],
+            move.displacement_covariance,
+        )
         end = self._position[next_start].copy()
         self._hold(next_start, self._t.shape[0], end)
         path = float(
@@ -803,9 +841,40 @@ class StrapdownTracker(Tracker):
             start=first,
             stop=next_start + 1,
             displacement=end - base,
-            displacement_sigma=move.displacement_covariance,
+            displacement_sigma=covariance,
             path_length=path,
+            unresolved=unresolved,
         )
+
+    def _write_move(
+        self,
+        first: int,
+        last: int,
+        base: Array,
+        position: Array,
+        velocity: Array,
+        covariance: Array,
+    ) -> tuple[Array, str | None]:
+        """Write a solved move's samples [first, last] (``position`` relative to ``base``),
+        bounded by what a hand can do (``core.bounds``) when the tracker has bounds; the
+        displacement's covariance and why the move is unresolved (or None)."""
+        bounds = self.settings.bounds
+        rows = slice(first, last + 1)
+        if bounds is None:
+            self._position[rows] = base + position
+            self._velocity[rows] = velocity
+            return covariance, None
+        relative = position - position[0]
+        bound = bound_move(
+            duration=float(self._t[last] - self._t[first]),
+            covariance=covariance,
+            peak_speed=float(np.max(np.linalg.norm(velocity, axis=1))),
+            farthest=float(np.max(np.linalg.norm(relative, axis=1))),
+            settings=bounds,
+        )
+        self._position[rows] = base + bound.weight * relative
+        self._velocity[rows] = bound.weight * velocity
+        return bound.covariance, bound.unresolved
 
     def _tail(self) -> int:
         """Poses after the last accepted rest: held while it lasts, then integrated.
@@ -816,6 +885,10 @@ class StrapdownTracker(Tracker):
         result is the same as computing them all again."""
         n = self._n
         if not self._accepted:
+            if self.settings.bounds is not None:
+                # No rest yet: the velocity is unknown, so the position is held at the start.
+                self._hold(0, n, np.zeros(3))
+                return 0
             key: tuple[object, ...] = ("moving", 0)
             if self._tail_state is None or self._tail_state.key != key:
                 zero = np.zeros(3)
@@ -863,7 +936,8 @@ class StrapdownTracker(Tracker):
         self._position[first] = base
         self._velocity[first] = 0.0
         zero = np.zeros(3)
-        self._tail_state = _Tail(key, first + 1, base, offset, turn, zero, zero)
+        since = float(self._t[first])
+        self._tail_state = _Tail(key, first + 1, base, offset, turn, zero, zero, since)
 
     def _continue_tail(self) -> None:
         """Integrate the tail's rows not computed yet (trapezoids over the real timestamps,
@@ -880,8 +954,16 @@ class StrapdownTracker(Tracker):
         velocity = np.cumsum(np.concatenate([state.velocity[None], steps]), axis=0)
         steps = 0.5 * (velocity[1:] + velocity[:-1]) * dt
         position = np.cumsum(np.concatenate([state.position[None], steps]), axis=0)
-        self._velocity[done:n] = velocity[1:]
-        self._position[done:n] = state.base + position[1:]
+        bounds = self.settings.bounds
+        if bounds is None:
+            self._velocity[done:n] = velocity[1:]
+            self._position[done:n] = state.base + position[1:]
+        else:
+            # Dead reckoning weighed against the hand's reach (``core.bounds``): the running
+            # sums stay as integrated, only what is reported is bounded.
+            weight = dead_reckoning_weight(t[1:] - state.since, bounds)[:, None]
+            self._velocity[done:n] = weight * velocity[1:]
+            self._position[done:n] = state.base + weight * position[1:]
         if state.turn is not None:
             self._orientation_final[done:n] = _turned(state.turn, self._orientation_world[done:n])
         state.velocity, state.position, state.done = velocity[-1], position[-1], n

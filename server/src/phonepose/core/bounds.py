@@ -1,0 +1,141 @@
+"""What a hand can do between two rests: the bound on a position the sensors cannot tell.
+
+Dead reckoning from a phone's accelerometer is good for seconds after a rest and useless after
+tens of seconds: an error of 0.01 m/s² left in the acceleration is 0.5 m after 10 s, 2 m
+after 20 s. A rest pins the velocity; without one the integral runs away by kilometres. So the
+default tracker treats every position between rests as an estimate with a prior: a hand moves
+the phone within ``reach`` of where it last rested (a zero-mean Gaussian of σ ``reach`` per
+axis), and the integrated displacement Δ with its covariance Σ is combined with that prior,
+
+    Δ̂ = R² (R² + σ²)⁻¹ Δ,   σ̂² = R² σ² / (R² + σ²)   (per axis; the posterior of a
+                                                      Gaussian prior and a Gaussian estimate)
+
+so a move the sensors know well (σ of a few cm) keeps its displacement to within a few
+tenths of a per cent, and one they cannot tell (σ of metres) is held at its rest, with σ̂
+close to ``reach``: bounded, and honest about it.
+
+- A solved move (between two confirmed rests) uses the smoother's own covariance. Horizontal
+  errors are taken as isotropic (the heading's error turns them): both horizontal axes get the
+  larger eigenvalue of the horizontal block. A move that lasted longer than ``longest_move``,
+  went faster than ``fastest_hand`` or farther than ``farthest_move``, or whose posterior
+  keeps less than ``resolved_weight`` of the estimate, is *unresolved*: held at the rest
+  before it, with σ̂ = ``reach``, and no measurement (a sentence says why).
+- A move still going on (live, or the open end of a recording) has no covariance yet: the
+  dead-reckoning error grows as σ(τ) = ``drift_growth`` · τ², τ the time since the rest, and
+  after ``hold_after`` s without a rest the position is held.
+- Before the first confirmed rest the velocity is unknown: the position is held at the start.
+
+Every σ reported is at least ``sigma_floor``: finite and positive.
+Units: m, s, m/s, m/s².
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from phonepose.core.quaternion import Array
+
+HORIZONTAL = slice(0, 2)
+
+
+@dataclass(frozen=True)
+class BoundSettings:
+    reach: float = 0.5  # m, prior σ per axis of a hand's displacement from its last rest
+    drift_growth: float = 0.03  # m/s², σ(τ) = this · τ² for dead reckoning τ s after a rest
+    hold_after: float = 8.0  # s without a rest after which a move's position is held
+    longest_move: float = 30.0  # s, a longer move is unresolved
+    fastest_hand: float = 4.0  # m/s, a solved speed beyond this is not a hand's
+    farthest_move: float = 3.0  # m, a solved excursion beyond this from the rest: unresolved
+    resolved_weight: float = 0.8  # –, a resolved move keeps at least this share (σ ≤ reach / 2)
+    sigma_floor: float = 0.001  # m, the smallest σ reported on any axis
+
+
+@dataclass(frozen=True)
+class MoveBound:
+    """How a solved move is bounded: the weight per world axis and the σ after it."""
+
+    weight: Array  # (3,) –, 1 keeps the integrated displacement, 0 holds the rest
+    covariance: Array  # (3, 3) m², of the bounded displacement
+    unresolved: str | None  # why the move has no measurement, or None
+
+
+def axis_sigmas(covariance: Array, floor: float) -> Array:
+    """σ per world axis (m): horizontal isotropic (largest eigenvalue), vertical as it is.
+
+    A covariance that is not finite counts as unknown (infinite σ)."""
+    if not np.all(np.isfinite(covariance)):
+        return np.full(3, np.inf)
+    symmetric = 0.5 * (covariance + covariance.T)
+    horizontal = float(np.max(np.linalg.eigvalsh(symmetric[HORIZONTAL, HORIZONTAL])))
+    vertical = float(symmetric[2, 2])
+    variances = np.array([horizontal, horizontal, vertical])
+    return np.asarray(np.sqrt(np.maximum(variances, floor * floor)))
+
+
+def prior_weight(sigma: Array | float, reach: float) -> Array:
+    """R² / (R² + σ²): the share of an estimate of σ that a prior of σ ``reach`` keeps."""
+    sigma = np.asarray(sigma, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        weight = reach * reach / (reach * reach + sigma * sigma)
+    return np.where(np.isfinite(sigma), weight, 0.0)
+
+
+def dead_reckoning_weight(elapsed: Array, settings: BoundSettings) -> Array:
+    """The prior's weight on a position integrated ``elapsed`` s from a rest (0 after
+    ``hold_after``)."""
+    sigma = settings.drift_growth * np.square(elapsed)
+    weight = prior_weight(sigma, settings.reach)
+    return np.where(elapsed <= settings.hold_after, weight, 0.0)
+
+
+def bound_move(
+    *,
+    duration: float,
+    covariance: Array,
+    peak_speed: float,
+    farthest: float,
+    settings: BoundSettings,
+) -> MoveBound:
+    """The bound of one solved move (see the module's text)."""
+    sigma = axis_sigmas(covariance, settings.sigma_floor)
+    weight = prior_weight(sigma, settings.reach)
+    reason = None
+    if duration > settings.longest_move:
+        reason = (
+            f"the move lasted {duration:.0f} s without a rest: longer than "
+            f"{settings.longest_move:.0f} s, the sensors cannot tell where it went"
+        )
+    elif not np.isfinite(peak_speed) or peak_speed > settings.fastest_hand:
+        reason = f"the move's speed ({peak_speed:.1f} m/s) is beyond a hand's: not measured"
+    elif not np.isfinite(farthest) or farthest > settings.farthest_move:
+        reason = (
+            f"the move went {farthest:.1f} m from its rest, farther than "
+            f"{settings.farthest_move:.0f} m: not measured"
+        )
+    elif float(np.min(weight)) < settings.resolved_weight:
+        reason = (
+            f"the move is too uncertain to measure (±{float(np.max(sigma)):.2f} m after "
+            f"{duration:.0f} s): hold the phone still more often"
+        )
+    if reason is not None:
+        held = np.full(3, settings.reach)
+        return MoveBound(np.zeros(3), np.diag(held * held), reason)
+    # Posterior σ² = w σ² per axis; the correlations of the estimate scale with the weights.
+    symmetric = 0.5 * (covariance + covariance.T)
+    scaled = symmetric * np.outer(weight, weight)
+    variances = np.maximum(weight * sigma * sigma, settings.sigma_floor**2)
+    scaled[np.diag_indices(3)] = variances
+    return MoveBound(weight, scaled, None)
+
+
+def held_note(elapsed: float, settings: BoundSettings, *, rested: bool) -> str | None:
+    """The sentence for the position of a move in progress, or None while it is trusted."""
+    if not rested:
+        return "position held: no rest yet (hold the phone still for a moment)"
+    if elapsed > settings.hold_after:
+        return f"position held: no rest for {elapsed:.0f} s"
+    if float(dead_reckoning_weight(np.array([elapsed]), settings)[0]) < settings.resolved_weight:
+        return f"position uncertain: no rest for {elapsed:.0f} s"
+    return None
