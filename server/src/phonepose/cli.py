@@ -19,6 +19,7 @@ from typing import Any
 
 from phonepose import archive_cli, protocol
 from phonepose.core import trackers
+from phonepose.core.calibration import GRAVITY, MIN_STATIC_DURATION_S
 from phonepose.settings import Settings, SettingsError, load_settings
 
 log = logging.getLogger("phonepose")
@@ -328,6 +329,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             samples.accelerometer,
             samples.gyroscope if samples.has_gyroscope else None,
             method=args.method,
+            gravity=args.gravity,
             min_duration_s=args.min_pose,
         )
     except CalibrationError as error:
@@ -407,8 +409,14 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument(
         "--min-pose",
         type=float,
-        default=2.0,
-        help="s, the shortest still pose that counts (default 2)",
+        default=MIN_STATIC_DURATION_S,
+        help="s, the shortest still pose that counts, as held (default %(default)g)",
+    )
+    calibrate.add_argument(
+        "--gravity",
+        type=float,
+        default=GRAVITY,
+        help="m/s², the local g the poses are fitted to (default %(default)g, standard gravity)",
     )
     calibrate.add_argument("--json", action="store_true", help="print JSON (the only output)")
 

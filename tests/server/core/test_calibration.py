@@ -307,10 +307,16 @@ def test_static_intervals_ignore_a_hand_held_pause() -> None:
 
 
 def test_static_intervals_respect_min_duration() -> None:
-    t, accelerometer, gyroscope, _ = _recording(_faces(["+z", "+y", "+x"]), hold_s=1.8)
+    # The duration is that of the pose as held: 1.2 s poses are too short for the default
+    # 1.5 s, 1.6 s poses are long enough; each loses the edge trim only from its mean.
+    t, accelerometer, gyroscope, _ = _recording(_faces(["+z", "+y", "+x"]), hold_s=1.2)
     assert cal.find_static_intervals(t, accelerometer, gyroscope) == []
-    # The middle pose loses ~0.45 s at each end (half a window, then the edge trim).
-    assert len(cal.find_static_intervals(t, accelerometer, gyroscope, min_duration_s=0.5)) == 3
+    assert len(cal.find_static_intervals(t, accelerometer, gyroscope, min_duration_s=1.0)) == 3
+    t, accelerometer, gyroscope, _ = _recording(_faces(["+z", "+y", "+x"]), hold_s=1.6)
+    intervals = cal.find_static_intervals(t, accelerometer, gyroscope)
+    assert len(intervals) == 3
+    start, stop = intervals[1]  # both ends border a move
+    assert t[stop - 1] - t[start] == pytest.approx(1.6 - 2 * cal.EDGE_TRIM_S, abs=0.15)
 
 
 # --- calibrate: choice and refusal ---------------------------------------------------------
@@ -425,7 +431,14 @@ def test_json_round_trip(kind: str) -> None:
     assert ("condition" in data) == (kind in ("six-face", "full"))
     assert ("gyroscope_bias_rad_s" in data) == (kind in ("four-pose", "six-face"))
     if data["poses"]:
-        assert set(data["poses"][0]) == {"start_s", "end_s", "mean_m_s2", "residual_mg", "label"}
+        assert set(data["poses"][0]) == {
+            "start_s",
+            "end_s",
+            "mean_m_s2",
+            "residual_mg",
+            "residual_uncalibrated_mg",
+            "label",
+        }
 
 
 def test_from_json_rejects_a_malformed_gain() -> None:

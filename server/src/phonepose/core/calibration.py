@@ -46,16 +46,20 @@ GRAVITY = 9.80665  # m/s², standard gravity; pass the local g where it is known
 MILLI_G = 1e-3  # mg per g
 
 # --- Static-interval detection defaults (see find_static_intervals) ---
-STATIC_WINDOW_S = 0.5  # s, centred moving window for the standard deviations
+STATIC_WINDOW_S = 0.5  # s, moving window for the standard deviations and the rate RMS
 # m/s², per-axis and |a| moving std at rest. A phone on a table gives 0.01-0.04; a browser's
-# rounding to 0.1 m/s² at 60 Hz gives 0.03-0.06; a hand holding the phone gives 0.1-0.5.
-ACCELEROMETER_STD_LIMIT = 0.12
-# rad/s (≈ 2.9 °/s), |ω − ω_rest| where ω_rest is the median rate while the accelerometer is
-# quiet, so an uncalibrated gyroscope's bias (often 0.01-0.1 rad/s) does not hide rest. Rest
-# noise is ~0.005; a hand holding the phone gives 0.02-0.1, moving it 0.3 and more.
+# rounding to 0.1 m/s² at 60 Hz gives 0.03-0.06; a hand steadying the phone on its edge
+# (tremor) 0.05-0.12; a hand holding it in the air 0.15-0.5, moving it 1 and more.
+ACCELEROMETER_STD_LIMIT = 0.15
+# rad/s (≈ 2.9 °/s), RMS over the window of |ω − ω_rest|, where ω_rest is the median rate
+# while the accelerometer is quiet, so an uncalibrated gyroscope's bias (often 0.01-0.1
+# rad/s) does not hide rest. Rest noise is ~0.005; a hand's tremor and sway 0.01-0.04; a hand
+# holding the phone in the air 0.05-0.2, moving it 0.3 and more.
 GYROSCOPE_LIMIT = 0.05
-EDGE_TRIM_S = 0.2  # s cut from each end of a still run that borders motion (hand lifting off)
-MIN_STATIC_DURATION_S = 2.0  # s, shortest still pose kept (after trimming)
+# s left out of the pose mean at an end that borders motion: the hand letting go or taking hold,
+# and the few samples of a gentle move's start that a quiet window can still hold.
+EDGE_TRIM_S = 0.3
+MIN_STATIC_DURATION_S = 1.5  # s, shortest still pose kept (its whole still run, before trimming)
 
 # --- Pose logic (shared with the phone app's guide) ---
 FACE_NAMES = {
@@ -70,6 +74,7 @@ FOUR_POSE_SEQUENCE = ("+z", "+y", "+x", "+z")  # thesis section 5.3.3, in our si
 FOUR_POSE_MAX_TILT_DEG = 20.0  # °, how far a pose may sit from its ideal face to count
 DISTINCT_POSE_ANGLE_DEG = 15.0  # °, poses closer than this count as one for six-face
 COVERED_AXIS_ANGLE_DEG = 60.0  # °, a signed axis is "covered" by a pose within this angle
+AXES = "xyz"
 
 # --- Fit ---
 # Condition number of the fit's scaled Jacobian (see _condition): 1.0 for the six faces, 1.8
@@ -99,6 +104,7 @@ class CalibrationPose:
     mean_m_s2: Array  # (3,) m/s², mean raw reading, device frame
     residual_mg: float  # mg, |calibrated mean| − g
     label: str  # e.g. "+z (face up), tilt 2.1°"
+    residual_uncalibrated_mg: float | None = None  # mg, |raw mean| − g
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +120,14 @@ class AccelerometerCalibration:
     condition: float | None = None  # six-face only: condition number of the scaled Jacobian
     poses: tuple[CalibrationPose, ...] = field(default_factory=tuple)
     gyroscope_bias: Array | None = None  # (3,) rad/s, mean gyroscope over the still poses
+    # Parameters the poses did not determine, left at the identity's value (gain 1, bias 0),
+    # e.g. ("gain_x", "bias_x"); empty when every parameter was fitted.
+    kept_defaults: tuple[str, ...] = ()
+    note: str | None = None  # a sentence on what the fit could not do, for a person
+
+    @property
+    def is_partial(self) -> bool:
+        return bool(self.kept_defaults)
 
     @staticmethod
     def identity() -> AccelerometerCalibration:
@@ -146,10 +160,13 @@ class AccelerometerCalibration:
                     "end_s": pose.end_s,
                     "mean_m_s2": [float(v) for v in pose.mean_m_s2],
                     "residual_mg": pose.residual_mg,
+                    "residual_uncalibrated_mg": pose.residual_uncalibrated_mg,
                     "label": pose.label,
                 }
                 for pose in self.poses
             ],
+            "kept_defaults": list(self.kept_defaults),
+            "note": self.note,
         }
         if self.condition is not None:
             out["condition"] = self.condition
@@ -182,9 +199,12 @@ class AccelerometerCalibration:
                     mean_m_s2=np.asarray(pose["mean_m_s2"], dtype=np.float64).reshape(3),
                     residual_mg=float(pose["residual_mg"]),
                     label=str(pose["label"]),
+                    residual_uncalibrated_mg=_optional_float(pose.get("residual_uncalibrated_mg")),
                 )
                 for pose in data.get("poses", [])
             ),
+            kept_defaults=tuple(str(name) for name in data.get("kept_defaults", [])),
+            note=None if data.get("note") is None else str(data["note"]),
             gyroscope_bias=(
                 None
                 if gyroscope_bias is None
@@ -266,12 +286,14 @@ def find_static_intervals(
 ) -> list[tuple[int, int]]:
     """The still poses of a recording, as ``(start_index, stop_index)`` (stop exclusive).
 
-    A sample is still when, over a centred window of ``window_s``, the standard deviation of
-    each accelerometer axis and of |a| stays below ``accelerometer_std_limit`` (m/s²) and, if a
-    gyroscope is given, no sample in the window deviates more than ``gyroscope_limit`` (rad/s)
-    from the median rate of the accelerometer-still samples (the gyroscope's bias). Each run of
-    still samples loses ``edge_trim_s`` at an end that borders motion (the centred window has
-    already cut half a window there) and is kept if it still lasts ``min_duration_s``.
+    A window of ``window_s`` is quiet when the standard deviation of each accelerometer axis
+    and of |a| stays below ``accelerometer_std_limit`` (m/s²) and, if a gyroscope is given, the
+    RMS of |ω − ω_rest| stays below ``gyroscope_limit`` (rad/s), ω_rest being the median rate
+    of the accelerometer-quiet samples (the gyroscope's bias). Standard deviation and RMS
+    average a hand's tremor and the browser's rounding instead of reacting to one sample.
+    A still run is the union of overlapping quiet windows, so it spans the pose as held; it
+    is a pose if it lasts ``min_duration_s``, and loses ``edge_trim_s`` at an end that borders
+    motion (the hand letting go, or taking hold).
 
     Window lengths use the median sample interval, so 60 Hz browser data and 200-400 Hz logs
     are treated alike. NaN accelerometer rows count as moving; NaN gyroscope rows add nothing.
@@ -292,27 +314,28 @@ def find_static_intervals(
     quiet = np.all(axis_std < accelerometer_std_limit, axis=1) & (
         norm_std < accelerometer_std_limit
     )
-    still = quiet & ~_dilate(~valid, half_width)
+    quiet &= ~_dilate(~valid, half_width)  # windows (centred here) without a missing sample
 
     if gyroscope is not None:
         gyroscope = np.asarray(gyroscope, dtype=np.float64).reshape(-1, 3)
         gyro_valid: Mask = np.all(np.isfinite(gyroscope), axis=1)
-        reference = gyro_valid & still
+        reference = gyro_valid & quiet
         if np.any(reference):
             rest_rate = np.median(gyroscope[reference], axis=0)  # rad/s, the bias
-            deviation = np.linalg.norm(
-                np.where(gyro_valid[:, None], gyroscope, rest_rate) - rest_rate, axis=1
-            )
-            moving: Mask = deviation > gyroscope_limit
-            still &= ~_dilate(moving, half_width)
+            deviation = np.where(gyro_valid[:, None], gyroscope, rest_rate) - rest_rate
+            mean_square, _ = _moving_sums(np.sum(deviation * deviation, axis=1), half_width)
+            quiet &= np.sqrt(mean_square) < gyroscope_limit
 
+    still = _dilate(quiet, half_width) & valid  # every sample of a quiet window
     trim = round(edge_trim_s / dt)
     intervals: list[tuple[int, int]] = []
     edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(np.int8), [0]])))
     for start, stop in zip(edges[0::2], edges[1::2], strict=True):
+        if t[stop - 1] - t[start] < min_duration_s:
+            continue
         start = int(start) + (trim if start > 0 else 0)
         stop = int(stop) - (trim if stop < n else 0)
-        if stop - start >= 2 and t[stop - 1] - t[start] >= min_duration_s:
+        if stop - start >= 2:
             intervals.append((start, stop))
     return intervals
 
@@ -390,13 +413,19 @@ def _norm_residuals(
 
 
 def _condition(jacobian: Array, gain_parameters: int, gravity: float) -> float:
-    """2-norm condition number of the Jacobian with gain columns divided by g.
+    """2-norm condition number of the Jacobian with its first ``gain_parameters`` columns / g.
 
     Dividing by g makes every column dimensionless (a gain column is ≈ g·n_k², a bias column
     ≈ −n_k for a pose of unit direction n), so the six faces give exactly 1.
     """
     scaled = jacobian.copy()
     scaled[:, :gain_parameters] /= gravity
+    return _scaled_condition(scaled)
+
+
+def _scaled_condition(scaled: Array) -> float:
+    if scaled.shape[1] == 0:
+        return math.inf
     singular = np.linalg.svd(scaled, compute_uv=False)
     if singular.shape[0] < scaled.shape[1] or singular[-1] <= 1e-12 * singular[0]:
         return math.inf
@@ -475,6 +504,110 @@ def six_face(
     return _finish("six-face", gain, bias, u, gravity, condition=condition)
 
 
+PARAMETER_NAMES = ("gain_x", "gain_y", "gain_z", "bias_x", "bias_y", "bias_z")  # diagonal model
+
+
+def determined_parameters(means: Array) -> tuple[str, ...]:
+    """The diagonal model's parameters that still poses with these mean readings determine.
+
+    An axis seen pointing up in one pose and down in another (each within
+    :data:`COVERED_AXIS_ANGLE_DEG`) determines its gain and its bias: the two readings differ by
+    2 g/gain and are centred on the bias. An axis seen on one side only gives one equation,
+    gain·(u − bias) ≈ g, so only its bias is fitted and its gain stays 1. An axis never seen
+    up or down (always near horizontal) barely moves |a|: gain and bias stay the identity's.
+    """
+    directions = _unit(np.asarray(means, dtype=np.float64).reshape(-1, 3))
+    cos_limit = math.cos(math.radians(COVERED_AXIS_ANGLE_DEG))
+    gains: list[str] = []
+    biases: list[str] = []
+    for axis, name in enumerate(AXES):
+        up = bool(np.any(directions[:, axis] >= cos_limit))
+        down = bool(np.any(directions[:, axis] <= -cos_limit))
+        if up and down:
+            gains.append(f"gain_{name}")
+        if up or down:
+            biases.append(f"bias_{name}")
+    return (*gains, *biases)
+
+
+def _kept_defaults_note(kept: tuple[str, ...], means: Array) -> str | None:
+    """A sentence on which axes keep default values, e.g. "x keeps gain 1 and bias 0 (…)"."""
+    if not kept:
+        return None
+    directions = _unit(means)
+    parts = []
+    for axis, name in enumerate(AXES):
+        if f"bias_{name}" in kept:
+            parts.append(f"{name} keeps gain 1 and bias 0 (no pose had {name} up or down)")
+        elif f"gain_{name}" in kept:
+            side = (
+                "+"
+                if float(np.max(directions[:, axis])) > -float(np.min(directions[:, axis]))
+                else "-"
+            )
+            parts.append(
+                f"{name} keeps gain 1, its bias fitted from {side}{name} alone "
+                f"(no pose had {name} {'down' if side == '+' else 'up'})"
+            )
+    return "partial fit: " + "; ".join(parts)
+
+
+def partial_fit(
+    means: Array,
+    *,
+    gravity: float = GRAVITY,
+    free: tuple[str, ...] | None = None,
+    max_condition: float = MAX_CONDITION,
+) -> AccelerometerCalibration:
+    """Fit |gain·(u − bias)| = g over the parameters the poses determine; the rest keep defaults.
+
+    ``free`` names the diagonal model's parameters to fit (:data:`PARAMETER_NAMES`); by
+    default :func:`determined_parameters`. The others stay at the identity's values (gain 1,
+    bias 0) and are listed in the result's ``kept_defaults`` with a ``note`` saying so. Needs
+    at least one gain (an axis seen both up and down): without one, no bias can be told from
+    a gain error. Refused, like :func:`six_face`, when the fit's condition exceeds
+    ``max_condition``. With as many poses as free parameters the fit is exact and its
+    residual says nothing about its quality.
+    """
+    u = np.asarray(means, dtype=np.float64).reshape(-1, 3)
+    chosen = determined_parameters(u) if free is None else free
+    unknown = sorted(set(chosen) - set(PARAMETER_NAMES))
+    if unknown:
+        raise ValueError(f"unknown parameters {unknown}; expected {PARAMETER_NAMES}")
+    mask = np.array([name in chosen for name in PARAMETER_NAMES])
+    if not np.any(mask[:3]):
+        raise CalibrationError(
+            "nothing to fit: no axis was seen both up and down, so no bias can be told from "
+            "a gain error"
+            + (f" (add poses with {', '.join(_uncovered_faces(u))})" if u.size else "")
+        )
+    defaults = np.r_[np.ones(3), np.zeros(3)]  # the identity: gain 1, bias 0 (m/s²)
+    scale = np.r_[np.full(3, 1.0 / gravity), np.ones(3)]  # columns made dimensionless
+
+    def residuals(free_values: Array) -> tuple[Array, Array]:
+        parameters = defaults.copy()
+        parameters[mask] = free_values
+        r, jacobian = _norm_residuals(parameters, _DIAGONAL_BASIS, u, gravity)
+        return r, jacobian[:, mask]
+
+    free_values = _levenberg_marquardt(residuals, defaults[mask])
+    _, jacobian = residuals(free_values)
+    condition = _scaled_condition(jacobian * scale[mask])
+    if not condition <= max_condition:
+        raise CalibrationError(
+            f"partial fit of {', '.join(n for n in PARAMETER_NAMES if n in chosen)}: poses too "
+            f"alike (condition {condition:.3g} > {max_condition:g}); "
+            f"add poses with {', '.join(_uncovered_faces(u)) or 'more varied tilts'}"
+        )
+    parameters = defaults.copy()
+    parameters[mask] = free_values
+    kept = tuple(name for name in PARAMETER_NAMES if name not in chosen)
+    result = _finish(
+        "six-face", np.diag(parameters[:3]), parameters[3:], u, gravity, condition=condition
+    )
+    return replace(result, kept_defaults=kept, note=_kept_defaults_note(kept, u))
+
+
 # --------------------------------------------------------------------------------------------
 # Whole recordings
 # --------------------------------------------------------------------------------------------
@@ -495,8 +628,8 @@ def _finish(
         residual_uncalibrated_mg=float(np.sqrt(np.mean(raw**2))),
         condition=condition,
         poses=tuple(
-            CalibrationPose(None, None, mean, float(r), pose_label(mean))
-            for mean, r in zip(means, residual, strict=True)
+            CalibrationPose(None, None, mean, float(r), pose_label(mean), float(r_raw))
+            for mean, r, r_raw in zip(means, residual, raw, strict=True)
         ),
     )
 
@@ -568,12 +701,15 @@ def calibrate(
 
     Finds the still poses itself (:func:`find_static_intervals`), then:
 
-    - "six-face": :func:`six_face` on every still pose; needs 6 distinct poses (15° apart)
-      whose fit is conditioned within :data:`MAX_CONDITION`;
+    - "six-face": :func:`six_face` on every still pose when there are 6 distinct poses (15°
+      apart) whose fit is conditioned within :data:`MAX_CONDITION`; with fewer (or worse
+      spread), :func:`partial_fit` of the parameters they determine, the others kept at the
+      identity's values and named in ``kept_defaults`` and ``note``;
     - "four-pose": :func:`four_pose` on the poses that match face up, bottom edge, left edge,
       face up in time order, each within :data:`FOUR_POSE_MAX_TILT_DEG`;
-    - "auto": six-face when it can (it does not depend on exact placement, the four-pose
-      method does), else four-pose, else a :class:`CalibrationError` naming what is missing.
+    - "auto": the full six-face fit when it can (it does not depend on exact placement, the
+      four-pose method does), else four-pose (every parameter, from the placement it assumes),
+      else the partial fit, else a :class:`CalibrationError` naming what is missing.
 
     ``gyroscope_bias`` is the mean rate over all still samples when a gyroscope is given.
     """
@@ -616,8 +752,20 @@ def calibrate(
         else:
             result = four_pose(means[sequence], gravity=gravity)
             used = sequence
+    partial_problem: str | None = None
+    if result is None and method in ("auto", "six-face"):
+        if not intervals:
+            partial_problem = (
+                f"no pose was held still for {min_duration_s:g} s or more between moves"
+            )
+        else:
+            try:
+                result = partial_fit(means, gravity=gravity)
+                used = list(range(len(intervals)))
+            except CalibrationError as error:
+                partial_problem = str(error)
     if result is None:
-        problems = "; ".join(p for p in (four_pose_problem, six_face_problem) if p)
+        problems = "; ".join(p for p in (four_pose_problem, six_face_problem, partial_problem) if p)
         raise CalibrationError(
             f"found {len(intervals)} still poses ({', '.join(faces) or 'none'}); {problems}"
         )

@@ -143,6 +143,7 @@ _POSES: dict[str, tuple[Array, int]] = {  # name: (rotation, index of the device
     "left edge (+x up)": (_ROT_Y_MINUS_90, 0),
     "right edge (-x up)": (_ROT_Y_90, 0),
 }
+CALIBRATION_POSES: tuple[str, ...] = tuple(_POSES)
 _CALIBRATION_SEQUENCES: dict[str, tuple[str, ...]] = {
     # The thesis's four poses, in order.
     "four-pose": ("face up", "bottom edge (+y up)", "left edge (+x up)", "face up"),
@@ -919,6 +920,9 @@ def simulate_calibration(
     rate_hz: float = 60.0,
     placement_error_deg: float = 3.0,
     ideal: bool = False,
+    poses: Sequence[str] | None = None,
+    hold_s: float | Sequence[float] = POSE_HOLD,
+    hand: bool = False,
 ) -> Recording:
     """Static calibration poses on a table, moved by hand between them.
 
@@ -930,12 +934,23 @@ def simulate_calibration(
     phone a little. Metadata ``poses``: per pose its ``name``, static interval ``start_s``,
     ``end_s``, ``up_device`` (the unit vector on which an ideal accelerometer reads +g; gravity
     points the opposite way) and ``specific_force_device_m_s2`` (= g · up_device).
+
+    Variations (the defaults give the recordings above): ``poses``, names of
+    :data:`CALIBRATION_POSES` in the order held, instead of the method's sequence; ``hold_s``,
+    one hold (s) for every pose or one per pose; ``hand``, a hand steadies the phone all along
+    (the sway and tremor of :func:`simulate`'s hand, in the poses too).
     """
     if method not in _CALIBRATION_SEQUENCES:
         raise ValueError(f"unknown calibration method {method!r}; expected {CALIBRATION_METHODS}")
     phone = _choose_phone(seed, ideal, phone)
     rng = np.random.default_rng([seed, _CALIBRATION_STREAM, CALIBRATION_METHODS.index(method)])
-    names = _CALIBRATION_SEQUENCES[method]
+    names = tuple(poses) if poses is not None else _CALIBRATION_SEQUENCES[method]
+    unknown = [name for name in names if name not in _POSES]
+    if unknown or not names:
+        raise ValueError(f"unknown calibration poses {unknown}; expected {CALIBRATION_POSES}")
+    holds = [float(hold_s)] * len(names) if isinstance(hold_s, int | float) else list(hold_s)
+    if len(holds) != len(names) or not all(hold > 0.0 for hold in holds):
+        raise ValueError(f"hold_s needs {len(names)} positive holds, got {hold_s}")
     heading = rng.uniform(-np.pi, np.pi)
     orientations: list[Array] = []
     positions: list[Array] = []
@@ -962,8 +977,8 @@ def simulate_calibration(
     intervals: list[tuple[float, float]] = []
     time = 0.0
     for k in range(1, len(names)):
-        intervals.append((time, time + POSE_HOLD))
-        start = time + POSE_HOLD
+        intervals.append((time, time + holds[k - 1]))
+        start = time + holds[k - 1]
         delta = quat.multiply(quat.conjugate(orientations[k - 1]), orientations[k])
         rotvec = quat.to_rotation_vector(delta)
         angle = float(np.linalg.norm(rotvec))
@@ -976,14 +991,19 @@ def simulate_calibration(
         )
         moves.append((start, start + POSE_MOVE_DURATION))
         time = start + POSE_MOVE_DURATION
-    intervals.append((time, time + POSE_HOLD))
-    motion = _Motion(tuple(translations), tuple(rotations), tuple(moves), time + POSE_HOLD)
+    intervals.append((time, time + holds[-1]))
+    motion = _Motion(tuple(translations), tuple(rotations), tuple(moves), time + holds[-1])
+    hand_description: dict[str, object] | None = None
+    if hand and not ideal:
+        hand_draw = _draw_hand(rng)
+        motion = _with_hand(motion, hand_draw)
+        hand_description = hand_draw.description
     samples, truth, metadata = _render(motion, phone=phone, rate_hz=rate_hz, ideal=ideal, rng=rng)
-    poses: list[dict[str, object]] = []
+    held: list[dict[str, object]] = []
     for name, (start, end) in zip(names, intervals, strict=True):
         middle = _evaluate(motion, np.array([0.5 * (start + end)]))
         up_device = quat.rotate(quat.conjugate(middle.orientation[0]), UP)
-        poses.append(
+        held.append(
             {
                 "name": name,
                 "start_s": start,
@@ -997,8 +1017,8 @@ def simulate_calibration(
         "seed": seed,
         "placement_error_deg": placement_error_deg,
         **metadata,
-        "hand": None,
-        "poses": poses,
+        "hand": hand_description,
+        "poses": held,
         "moves": _describe_moves(motion),
         "rests": [[start, end] for start, end in intervals],
     }
