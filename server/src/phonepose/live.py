@@ -311,6 +311,8 @@ def calibration_summary(
             "; the four-pose method trusts the phone to sit exactly on each face, "
             "the six-face extension does not"
         )
+    if calibration.note is not None:
+        text += f"; {calibration.note}"
     return {
         "device_id": device_id,
         "created_ms": created_ms,
@@ -322,11 +324,17 @@ def calibration_summary(
             {
                 "label": pose.label,
                 "residual_mg": round(pose.residual_mg, 3),
+                "residual_uncalibrated_mg": (
+                    None
+                    if pose.residual_uncalibrated_mg is None
+                    else round(pose.residual_uncalibrated_mg, 3)
+                ),
                 "start_s": pose.start_s,
                 "end_s": pose.end_s,
             }
             for pose in calibration.poses
         ],
+        "kept_defaults": list(calibration.kept_defaults),
         "verdict": verdict,
         "verdict_text": text,
         "model": calibration.to_json(),

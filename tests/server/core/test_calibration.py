@@ -7,6 +7,7 @@ a lift and jitter) between them, at 60 Hz with browser rounding unless a test sa
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -15,7 +16,9 @@ import pytest
 
 from phonepose.core import calibration as cal
 from phonepose.core import quaternion as quat
+from phonepose.core import simulate as sim
 from phonepose.core.quaternion import Array
+from phonepose.core.samples import Recording
 
 G = cal.GRAVITY
 MG = G * 1e-3  # m/s² per mg
@@ -186,7 +189,11 @@ def test_four_pose_bias_error_follows_placement_tilt() -> None:
     [
         (1, [0.0, 1.0, 0.0], {"bias_x", "gain_x"}),  # x no longer horizontal face up
         (1, [1.0, 0.0, 0.0], {"bias_y", "gain_y"}),  # y no longer horizontal face up
-        (2, [1.0, 0.0, 0.0], {"bias_z", "gain_y", "gain_z"}),  # z off horizontal on its edge
+        (
+            2,
+            [1.0, 0.0, 0.0],
+            {"bias_z", "gain_y", "gain_z"},
+        ),  # z off horizontal on its edge
         (3, [0.0, 1.0, 0.0], {"gain_x"}),  # only K_x comes from the left edge
         (4, [1.0, 0.0, 0.0], {"gain_z"}),  # only K_z comes from face up again
     ],
@@ -276,7 +283,8 @@ def test_six_face_refuses_poses_in_one_hemisphere() -> None:
 
 
 @pytest.mark.parametrize(
-    ("rate_hz", "round_to", "noise"), [(60.0, 0.1, 0.04), (60.0, 0.1, 0.01), (200.0, None, 0.03)]
+    ("rate_hz", "round_to", "noise"),
+    [(60.0, 0.1, 0.04), (60.0, 0.1, 0.01), (200.0, None, 0.03)],
 )
 def test_static_intervals_find_the_poses_and_ignore_the_moves(
     rate_hz: float, round_to: float | None, noise: float
@@ -446,3 +454,194 @@ def test_from_json_rejects_a_malformed_gain() -> None:
     data["gain"] = [1.0, 1.0]
     with pytest.raises(ValueError, match="gain"):
         cal.AccelerometerCalibration.from_json(data)
+
+
+# --- calibrate on simulated calibration recordings (phonepose.core.simulate) ----------------
+#
+# These go through the project's simulator: hand moves that lift and turn the phone between
+# poses, browser grade by default (60 Hz with jitter, 0.1 m/s² and 0.1 °/s rounding), a
+# random heading and 3° of placement error per pose. The phone's accelerometer matrix is made
+# diagonal so the diagonal model's truth is exact: gain = 1 / M_kk, bias = the phone's bias.
+
+SIMULATED_POSES = {
+    "+z": "face up",
+    "-z": "face down",
+    "+x": "left edge (+x up)",
+    "-x": "right edge (-x up)",
+    "+y": "bottom edge (+y up)",
+    "-y": "top edge (-y up)",
+}
+SIMULATED_MATRIX = ((1.015, 0.0, 0.0), (0.0, 0.988, 0.0), (0.0, 0.0, 1.009))
+BIAS_TOLERANCE_MG = 4.0  # mg, per axis, the fit against the phone's bias
+GAIN_TOLERANCE = 0.003  # –, relative, per axis
+
+
+def _simulated(
+    faces: list[str], *, seed: int = 0, rate_hz: float = 60.0, **options: object
+) -> tuple[Recording, sim.PhoneErrors]:
+    phone = dataclasses.replace(sim.draw_phone(seed), accelerometer_matrix=SIMULATED_MATRIX)
+    recording = sim.simulate_calibration(
+        "six-face",
+        seed=seed,
+        phone=phone,
+        rate_hz=rate_hz,
+        poses=[SIMULATED_POSES[face] for face in faces],
+        **options,  # type: ignore[arg-type]
+    )
+    return recording, phone
+
+
+def _calibrate(recording: Recording, **options: object) -> cal.AccelerometerCalibration:
+    samples = recording.samples
+    return cal.calibrate(samples.t, samples.accelerometer, samples.gyroscope, **options)  # type: ignore[arg-type]
+
+
+def _bias_error_mg(calibration: cal.AccelerometerCalibration, phone: sim.PhoneErrors) -> Array:
+    return np.asarray(np.abs(calibration.bias - np.array(phone.accelerometer_bias)) / MG)
+
+
+def _gain_error(calibration: cal.AccelerometerCalibration) -> Array:
+    true_gain = 1.0 / np.diag(np.array(SIMULATED_MATRIX))
+    return np.asarray(np.abs(np.diag(calibration.gain) / true_gain - 1.0))
+
+
+@pytest.mark.parametrize(("seed", "rate_hz"), [(0, 60.0), (1, 60.0), (2, 200.0)])
+def test_simulated_six_faces_fit_at_browser_and_native_grade(seed: int, rate_hz: float) -> None:
+    recording, phone = _simulated(SIX_FACES, seed=seed, rate_hz=rate_hz)
+    calibration = _calibrate(recording)
+    assert calibration.method == "six-face"
+    assert not calibration.is_partial and calibration.note is None
+    assert len(calibration.poses) == 6
+    assert np.max(_bias_error_mg(calibration, phone)) < BIAS_TOLERANCE_MG
+    assert np.max(_gain_error(calibration)) < GAIN_TOLERANCE
+    # Each pose says its |g| residual before and after; the fit brings it down.
+    before = np.array([pose.residual_uncalibrated_mg for pose in calibration.poses], dtype=float)
+    after = np.array([pose.residual_mg for pose in calibration.poses])
+    assert calibration.residual_uncalibrated_mg == pytest.approx(np.sqrt(np.mean(before**2)))
+    assert np.sqrt(np.mean(after**2)) < 0.2 * np.sqrt(np.mean(before**2))
+    # The pose times lie inside the simulator's holds.
+    for pose, held in zip(calibration.poses, recording.metadata["poses"], strict=True):  # type: ignore[call-overload]
+        assert pose.start_s is not None and pose.end_s is not None
+        assert held["start_s"] - 0.05 <= pose.start_s < pose.end_s <= held["end_s"] + 0.05
+
+
+def test_simulated_gyroscope_bias_is_found_at_rest() -> None:
+    recording, phone = _simulated(SIX_FACES, seed=4)
+    calibration = _calibrate(recording)
+    assert calibration.gyroscope_bias is not None
+    np.testing.assert_allclose(calibration.gyroscope_bias, phone.gyroscope_bias, atol=0.002)
+
+
+def test_simulated_short_and_long_poses_are_all_found() -> None:
+    holds = [1.6, 4.0, 1.7, 3.0, 1.6, 2.5]  # s, as held
+    recording, phone = _simulated(SIX_FACES, seed=5, hold_s=holds)
+    calibration = _calibrate(recording)
+    assert calibration.method == "six-face" and not calibration.is_partial
+    assert len(calibration.poses) == 6
+    assert np.max(_bias_error_mg(calibration, phone)) < BIAS_TOLERANCE_MG
+
+
+def test_simulated_pose_too_short_is_left_out() -> None:
+    holds = [3.0, 3.0, 3.0, 3.0, 3.0, 1.0]  # s: the last face (-x) is held 1 s only
+    recording, _ = _simulated(SIX_FACES, seed=6, hold_s=holds)
+    calibration = _calibrate(recording)
+    assert [pose.label.split(" ")[0] for pose in calibration.poses] == SIX_FACES[:5]
+    assert calibration.kept_defaults == ("gain_x",)
+
+
+def test_simulated_hand_steadied_poses_are_still() -> None:
+    # A hand holds the phone in every pose: its sway and tremor (the simulator's hand model)
+    # and the browser's rounding must not hide the poses.
+    recording, phone = _simulated(SIX_FACES, seed=7, hand=True)
+    calibration = _calibrate(recording)
+    assert calibration.method == "six-face" and len(calibration.poses) == 6
+    assert np.max(_bias_error_mg(calibration, phone)) < 2.0 * BIAS_TOLERANCE_MG
+
+
+def test_simulated_four_distinct_poses_fit_what_they_determine() -> None:
+    # z up and down: its gain and bias; x and y up only: their bias, gains kept at 1.
+    recording, phone = _simulated(["+z", "-z", "+y", "+x"], seed=8)
+    calibration = _calibrate(recording)
+    assert calibration.method == "six-face"
+    assert calibration.kept_defaults == ("gain_x", "gain_y")
+    assert calibration.note is not None
+    assert "x keeps gain 1, its bias fitted from +x alone" in calibration.note
+    assert "y keeps gain 1, its bias fitted from +y alone" in calibration.note
+    assert calibration.gain[0, 0] == 1.0 and calibration.gain[1, 1] == 1.0
+    assert _bias_error_mg(calibration, phone)[2] < BIAS_TOLERANCE_MG
+    assert _gain_error(calibration)[2] < GAIN_TOLERANCE
+    # A one-sided axis's bias takes up its gain error: g·(M_kk − 1) on top of the bias.
+    for axis in (0, 1):
+        expected = phone.accelerometer_bias[axis] + G * (SIMULATED_MATRIX[axis][axis] - 1.0)
+        assert abs(calibration.bias[axis] - expected) / MG < BIAS_TOLERANCE_MG
+    data = calibration.to_json()
+    assert data["kept_defaults"] == ["gain_x", "gain_y"] and data["note"] == calibration.note
+
+
+def test_simulated_five_distinct_poses_keep_one_gain() -> None:
+    recording, phone = _simulated(["+z", "-z", "+y", "-y", "-x"], seed=9)
+    calibration = _calibrate(recording, method="six-face")
+    assert calibration.kept_defaults == ("gain_x",)
+    assert calibration.note is not None and "fitted from -x alone" in calibration.note
+    assert np.max(_bias_error_mg(calibration, phone)[1:]) < BIAS_TOLERANCE_MG
+    assert np.max(_gain_error(calibration)[1:]) < GAIN_TOLERANCE
+
+
+def test_simulated_axis_never_up_or_down_keeps_gain_and_bias() -> None:
+    recording, phone = _simulated(["+z", "-z", "+y", "-y"], seed=10)
+    calibration = _calibrate(recording)
+    assert calibration.kept_defaults == ("gain_x", "bias_x")
+    assert calibration.gain[0, 0] == 1.0 and calibration.bias[0] == 0.0
+    assert calibration.note is not None
+    assert "x keeps gain 1 and bias 0 (no pose had x up or down)" in calibration.note
+    assert np.max(_bias_error_mg(calibration, phone)[1:]) < BIAS_TOLERANCE_MG
+
+
+def test_simulated_wizard_sequences_keep_their_methods() -> None:
+    # The phone page's four poses (face up, bottom edge, left edge, face up) stay four-pose;
+    # with the six-face extension's three more, the full fit.
+    recording, _ = _simulated(THESIS_SEQUENCE, seed=11)
+    assert _calibrate(recording).method == "four-pose"
+    recording, _ = _simulated([*THESIS_SEQUENCE, "-z", "-y", "-x"], seed=11)
+    calibration = _calibrate(recording)
+    assert calibration.method == "six-face" and not calibration.is_partial
+    assert len(calibration.poses) == 7
+
+
+def test_simulated_refusal_when_no_axis_is_seen_both_ways() -> None:
+    recording, _ = _simulated(["+z", "+y", "+x"], seed=12)
+    with pytest.raises(cal.CalibrationError) as error:
+        _calibrate(recording, method="six-face")
+    message = str(error.value)
+    assert "\n" not in message
+    assert message.startswith("found 3 still poses (+z, +y, +x);")
+    assert "nothing to fit: no axis was seen both up and down" in message
+    assert "add poses with -x, -y, -z" in message
+
+
+def test_simulated_refusal_when_poses_are_too_short() -> None:
+    recording, _ = _simulated(SIX_FACES, seed=13, hold_s=1.0)
+    with pytest.raises(cal.CalibrationError) as error:
+        _calibrate(recording)
+    assert str(error.value).startswith("found 0 still poses (none);")
+    assert "no pose was held still for 1.5 s or more between moves" in str(error.value)
+
+
+def test_partial_fit_of_perfect_faces() -> None:
+    # Five parameters from five poses: the fit is exact. y and z come out right to second
+    # order only: the x bias fitted from +x alone (it takes up x's gain error) leaves
+    # |c_x| ≈ g·(M_xx − 1) in the other poses, which moves their |c| by c_x²/(2g).
+    means = _raw(G * np.array([FACES[f] for f in ["+z", "-z", "+y", "-y", "+x"]]))
+    calibration = cal.partial_fit(means)
+    assert calibration.kept_defaults == ("gain_x",)
+    np.testing.assert_allclose(
+        np.diag(calibration.gain)[1:], np.diag(_expected_gain())[1:], rtol=5e-4
+    )
+    np.testing.assert_allclose(calibration.bias[1:], TRUE_BIAS[1:], atol=0.5 * MG)
+    assert calibration.bias[0] == pytest.approx(TRUE_BIAS[0] + G * (TRUE_SCALE[0, 0] - 1.0))
+    assert calibration.residual_mg == pytest.approx(0.0, abs=1e-6)
+
+
+def test_partial_fit_refuses_an_unknown_parameter() -> None:
+    with pytest.raises(ValueError, match="gain_w"):
+        cal.partial_fit(_raw(G * np.array([FACES["+z"], FACES["-z"]])), free=("gain_w",))

@@ -444,3 +444,22 @@ def test_calibration_rejects_unknown_methods_and_trajectories() -> None:
         sim.simulate_calibration("seven-pose")
     with pytest.raises(ValueError, match="semicircle"):
         sim.simulate("circle")
+
+
+def test_calibration_takes_poses_holds_and_a_hand() -> None:
+    poses = ["face up", "top edge (-y up)", "face down"]
+    recording = sim.simulate_calibration("six-face", seed=2, poses=poses, hold_s=[1.5, 2.0, 3.0])
+    held = recording.metadata["poses"]
+    assert isinstance(held, list)
+    assert [pose["name"] for pose in held] == poses
+    assert [pose["end_s"] - pose["start_s"] for pose in held] == pytest.approx([1.5, 2.0, 3.0])
+    assert recording.metadata["hand"] is None
+    steadied = sim.simulate_calibration("six-face", seed=2, poses=poses, hand=True)
+    assert isinstance(steadied.metadata["hand"], dict)
+    # The same script (the same length), with the hand's sway on top.
+    plain = sim.simulate_calibration("six-face", seed=2, poses=poses)
+    assert steadied.samples.t[-1] == pytest.approx(plain.samples.t[-1], abs=0.05)
+    with pytest.raises(ValueError, match="unknown calibration poses"):
+        sim.simulate_calibration("six-face", poses=["upside down"])
+    with pytest.raises(ValueError, match="hold_s needs 3 positive holds"):
+        sim.simulate_calibration("six-face", poses=poses, hold_s=[1.0, 2.0])

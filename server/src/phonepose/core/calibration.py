@@ -22,8 +22,16 @@ Two methods, both fed the mean reading of each still pose:
   (ideally both signs of every axis). Placement does not matter, only that the poses are still
   and spread out; :data:`MAX_CONDITION` bounds how badly spread they may be.
 
-:func:`calibrate` finds the still poses in a recording itself (:func:`find_static_intervals`),
-picks the method and refuses with a :class:`CalibrationError` that says what is missing.
+- :func:`partial_fit`, the same fit over the parameters fewer or worse-spread poses determine
+  (:func:`determined_parameters`): an axis seen up and down gets its gain and bias, an axis
+  seen on one side only its bias (its gain stays 1), an axis never seen up or down neither.
+  What keeps the identity's values is named in ``kept_defaults`` and ``note``.
+
+:func:`calibrate` finds the still poses in a recording itself (:func:`find_static_intervals`:
+held 1.5 s or more between hand moves, a hand's tremor, the browser's rounding and an
+uncalibrated gyroscope's bias allowed), picks the method and refuses with a
+:class:`CalibrationError` that says what is missing. Every pose reports its |a| − g residual
+(mg) before and after the calibration.
 
 Pure numpy: no file, web or asyncio imports.
 """
