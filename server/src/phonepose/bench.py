@@ -103,6 +103,9 @@ BROWSER_SEED = 2018  # the resampler's jitter draw: one fixed draw, so runs agre
 WINDOWS_AFTER_REST_S = (2.0, 5.0)  # s, position error windows after each rest ends
 LOOP_PATH_LENGTH_M = 25.0  # m, x-io's short walk (loop closure as % of this)
 CALIBRATION_MIN_POSE_S = 1.5  # s, shortest still pose for the Tyrex calibration recording
+# mg, RMS |a| − g over the poses after a real recording's fit: the pose means' noise and the
+# browser's rounding leave about 1 mg; a bias or gain error of 0.3 % leaves 3 mg and more.
+CALIBRATION_RESIDUAL_LIMIT_MG = 3.0
 GRADES = ("recorded", "browser")
 
 # --- Speed ---
@@ -657,6 +660,25 @@ def _calibration_figures(recording: Recording) -> dict[str, Any]:
         "poses": len(result.poses),
         "residual_uncalibrated_mg": result.residual_uncalibrated_mg,
         "residual_mg": result.residual_mg,
+        **_calibration_check(result),
+    }
+
+
+def _calibration_check(result: AccelerometerCalibration) -> dict[str, Any]:
+    """The poses found, the residual per pose, and PASS/FAIL: a full fit that brings |a| to g."""
+    after = result.residual_mg if result.residual_mg is not None else math.inf
+    before = result.residual_uncalibrated_mg if result.residual_uncalibrated_mg is not None else 0.0
+    passed = not result.is_partial and after <= CALIBRATION_RESIDUAL_LIMIT_MG and after < before
+    return {
+        "faces": [pose.label.split(" ")[0] for pose in result.poses],
+        "pose_residuals_mg": [
+            [pose.residual_uncalibrated_mg, pose.residual_mg] for pose in result.poses
+        ],
+        "kept_defaults": list(result.kept_defaults),
+        "verdict": (
+            f"{'PASS' if passed else 'FAIL'}: full fit, residual ≤ "
+            f"{CALIBRATION_RESIDUAL_LIMIT_MG:g} mg and below the raw one"
+        ),
     }
 
 
@@ -1085,7 +1107,8 @@ def _dataset_rows(result: AccuracyResult) -> tuple[list[str], list[list[str]], l
                     str(c.get("poses", "–")),
                     _fmt(c.get("residual_uncalibrated_mg")),
                     _fmt(c.get("residual_mg")),
-                    str(c.get("error", "")),
+                    str(c.get("error", "")) or " ".join(c.get("faces", [])),
+                    str(c.get("verdict", "FAIL")),
                 ]
             )
             continue
@@ -1126,7 +1149,8 @@ CALIBRATION_HEADERS = [
     "poses",
     "residual before mg",
     "residual after mg",
-    "note",
+    "note (poses found)",
+    "verdict",
 ]
 
 
