@@ -28,7 +28,7 @@ specific force.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +48,13 @@ class RestSettings:
     horizontal_acceleration: float = 0.08  # m/s², max smoothed horizontal acceleration
     vertical_acceleration: float = 0.08  # m/s², max smoothed vertical deviation
     minimum_move: float = 0.0  # s; a shorter gap between two rests is part of the rest
+    # The frame of the smoothness test. "world": the specific force turned by the running
+    # filter, split into horizontal and vertical. "device": the accelerometer as read, one
+    # limit (``device_acceleration``) per axis; a rest reads a constant
+    # there whatever the filter does, where the world force still turns while the filter
+    # re-levels after a long wave (by 0.4 m/s² over a 3 s rest, seen in simulation).
+    smoothness_frame: Literal["world", "device"] = "world"
+    device_acceleration: float = 0.12  # m/s², max smoothed deviation per device axis
 
 
 def _rolling_sum(values: Array, starts: Index) -> Array:
@@ -157,7 +164,8 @@ class RestDetector:
             smooth_begins = t_all.searchsorted(t_all[lo:] - s.smoothing, side="right") - origin
             smooth_ends = np.arange(lo - origin + 1, n - origin + 1)
             smooth_count = (smooth_ends - smooth_begins)[:, None]
-            smoothed = (c[smooth_ends, 6:9] - c[smooth_begins, 6:9]) / smooth_count
+            columns = slice(6, 9) if s.smoothness_frame == "world" else slice(0, 3)
+            smoothed = (c[smooth_ends, columns] - c[smooth_begins, columns]) / smooth_count
             cs = np.empty((n - lo + 1, 3))
             cs[0] = 0.0
             np.cumsum(smoothed, axis=0, out=cs[1:])
@@ -167,11 +175,15 @@ class RestDetector:
             # the window's max minus min, per axis.
             high, low = _window_extrema(smoothed, local_begins, local_ends - 1)
             spread = np.maximum(high - window_mean, window_mean - low)
-            horizontal = spread[:, :2]
-            still &= (
-                np.sqrt(np.add.reduce(horizontal * horizontal, axis=1)) < s.horizontal_acceleration
-            )
-            still &= spread[:, 2] < s.vertical_acceleration
+            if s.smoothness_frame == "world":
+                horizontal = spread[:, :2]
+                still &= (
+                    np.sqrt(np.add.reduce(horizontal * horizontal, axis=1))
+                    < s.horizontal_acceleration
+                )
+                still &= spread[:, 2] < s.vertical_acceleration
+            else:
+                still &= (spread < s.device_acceleration).all(axis=1)
 
         # Flag the whole window of every still sample.
         self._grow(self._n + n_new)

@@ -35,7 +35,10 @@ def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
 
 # Rests held by a hand sway more than a table's: wider than the defaults of ``core.rest``.
 HAND_RESTS = RestSettings(
-    horizontal_acceleration=0.12, vertical_acceleration=0.12, gyroscope_std=0.05
+    horizontal_acceleration=0.12,
+    vertical_acceleration=0.12,
+    gyroscope_std=0.05,
+    smoothness_frame="device",
 )
 
 # A white acceleration error of 0.0085 m/s²/√Hz besides the rounding's (generic 0.0045: the
