@@ -239,12 +239,17 @@ class MotionState:
 class VirtualSensors:
     """Drives a page's motion sensors through CDP virtual sensors (Emulation.setSensorOverride*)."""
 
-    def __init__(self, context: BrowserContext, page: Page) -> None:
+    def __init__(
+        self, context: BrowserContext, page: Page, sensors: tuple[str, ...] = MOTION_SENSORS
+    ) -> None:
+        """``sensors``: the CDP sensor types driven; the others stay off, so the page's events
+        carry null there (as a phone without that sensor gives)."""
         self.cdp: CDPSession = context.new_cdp_session(page)
+        self.sensors = sensors
 
     def enable(self, first: MotionState) -> None:
         """Call before page.goto: no motion event fires until every sensor has a reading."""
-        for sensor in MOTION_SENSORS:
+        for sensor in self.sensors:
             self.cdp.send("Emulation.setSensorOverrideEnabled", {"enabled": True, "type": sensor})
         self.set(first)
 
@@ -257,6 +262,8 @@ class VirtualSensors:
             "relative-orientation": {"quaternion": {"x": x, "y": y, "z": z, "w": w}},
         }
         for sensor, reading in readings.items():
+            if sensor not in self.sensors:
+                continue
             self.cdp.send(
                 "Emulation.setSensorOverrideReadings", {"type": sensor, "reading": reading}
             )
