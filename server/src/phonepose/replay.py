@@ -20,6 +20,7 @@ import numpy as np
 
 from phonepose.core import quaternion as quat
 from phonepose.core import trackers
+from phonepose.core.bounds import distance_sigma
 from phonepose.core.calibration import AccelerometerCalibration
 from phonepose.core.orientation import FusedOrientation
 from phonepose.core.quaternion import Array
@@ -108,13 +109,9 @@ def _segment_json(segment: Segment, t: Array, frame: StartFrame) -> dict[str, An
         out["unresolved"] = segment.unresolved
     if np.all(np.isfinite(covariance)):
         sigma_axes = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
-        # 1σ of the distance: the covariance projected on the direction moved.
-        direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
         out["displacement_sigma_m"] = [float(v) for v in sigma_axes]
         out["displacement_covariance_m2"] = [[float(v) for v in row] for row in covariance]
-        out["distance_sigma_m"] = float(
-            np.sqrt(max(float(direction @ covariance @ direction), 0.0))
-        )
+        out["distance_sigma_m"] = distance_sigma(displacement, covariance)
     return out
 
 

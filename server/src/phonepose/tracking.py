@@ -43,6 +43,7 @@ import orjson
 
 from phonepose.core import quaternion as quat
 from phonepose.core import trackers
+from phonepose.core.bounds import distance_sigma
 from phonepose.core.calibration import GRAVITY
 from phonepose.core.samples import Samples
 from phonepose.core.trackers.base import (
@@ -306,15 +307,12 @@ class TrialTracking:
         distance = float(np.linalg.norm(displacement))
         covariance = frame.covariance(segment.displacement_sigma)
         if np.all(np.isfinite(covariance)):
-            direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
-            distance_sigma: float | None = float(
-                np.sqrt(max(float(direction @ covariance @ direction), 0.0))
-            )
+            distance_1sigma: float | None = distance_sigma(displacement, covariance)
             axes_sigma: list[float] | None = _round_list(
                 np.sqrt(np.clip(np.diag(covariance), 0.0, None)), 5
             )
         else:
-            distance_sigma, axes_sigma = None, None
+            distance_1sigma, axes_sigma = None, None
         unresolved = {} if segment.unresolved is None else {"unresolved": segment.unresolved}
         return {
             "type": "measurement",
@@ -325,7 +323,7 @@ class TrialTracking:
             "t_start": round(float(times[segment.start]), 4),
             "t_end": round(float(times[segment.stop - 1]), 4),
             "distance_m": round(distance, 5),
-            "distance_sigma_m": None if distance_sigma is None else round(distance_sigma, 5),
+            "distance_sigma_m": None if distance_1sigma is None else round(distance_1sigma, 5),
             "displacement_m": _round_list(displacement, 5),
             "displacement_sigma_m": axes_sigma,
             "path_length_m": round(float(segment.path_length), 5),

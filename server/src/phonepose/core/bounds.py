@@ -50,6 +50,15 @@ class BoundSettings:
     farthest_move: float = 3.0  # m, a solved excursion beyond this from the rest: unresolved
     resolved_weight: float = 0.8  # –, a resolved move keeps at least this share (σ ≤ reach / 2)
     sigma_floor: float = 0.001  # m, the smallest σ reported on any axis
+    # The smoother's covariance is scaled by smoother_scale², and what its model leaves out,
+    # which grows with how much the phone turned, is added: (tilt_turn_error · θ_tilt · T²)²
+    # + (yaw_turn_error · θ_yaw · T)² per axis, θ the angle turned about horizontal and
+    # vertical world axes (rad) over a move of T s. Fitted on seeds 0–99 of six families
+    # (short rests, tremor, taps, rates, drops, fast) for 1σ 60–75 % and 2σ ≥ 90 % of every
+    # family and trajectory; without it the figure-8's moves were 3σ off.
+    smoother_scale: float = 0.9  # –
+    tilt_turn_error: float = 0.003  # m / (rad · s²)
+    yaw_turn_error: float = 0.0025  # m / (rad · s)
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,15 @@ def dead_reckoning_weight(elapsed: Array, settings: BoundSettings) -> Array:
     sigma = settings.drift_growth * np.square(elapsed)
     weight = prior_weight(sigma, settings.reach)
     return np.where(elapsed <= settings.hold_after, weight, 0.0)
+
+
+def turn_variance(
+    duration: float, tilt_turned: float, yaw_turned: float, settings: BoundSettings
+) -> float:
+    """Variance per axis (m²) the smoother's model leaves out of a move that turned."""
+    tilt = settings.tilt_turn_error * tilt_turned * duration * duration
+    yaw = settings.yaw_turn_error * yaw_turned * duration
+    return tilt * tilt + yaw * yaw
 
 
 def bound_move(
@@ -139,3 +157,19 @@ def held_note(elapsed: float, settings: BoundSettings, *, rested: bool) -> str |
     if float(dead_reckoning_weight(np.array([elapsed]), settings)[0]) < settings.resolved_weight:
         return f"position uncertain: no rest for {elapsed:.0f} s"
     return None
+
+
+def distance_sigma(displacement: Array, covariance: Array) -> float:
+    """1σ (m) of the distance ‖Δ̂‖ of a displacement estimate of covariance Σ.
+
+    Along the direction moved, σ² = uᵀΣu. An error across it lengthens the distance too, by
+    about e²/2d when it is small against the distance d and by |e| when the distance is
+    small against it, so its variance tr Σ − uᵀΣu counts with the weight σ⊥² / (σ⊥² + d²):
+    a move that went nowhere gets √(tr Σ), the radius that holds the 2D error 63 % of the
+    time (a distance can only err upward there: 1σ along one axis would hold it 39 %)."""
+    distance = float(np.linalg.norm(displacement))
+    direction = displacement / distance if distance > 0 else np.array([1.0, 0.0, 0.0])
+    along = max(float(direction @ covariance @ direction), 0.0)
+    across = max(float(np.trace(covariance)) - along, 0.0)
+    weight = across / (across + distance * distance) if across > 0 else 0.0
+    return float(np.sqrt(along + weight * across))

@@ -28,7 +28,12 @@ import numpy as np
 
 from phonepose.core import quaternion as quat
 from phonepose.core.attitude import level, two_sided
-from phonepose.core.bounds import BoundSettings, bound_move, dead_reckoning_weight
+from phonepose.core.bounds import (
+    BoundSettings,
+    bound_move,
+    dead_reckoning_weight,
+    turn_variance,
+)
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
 from phonepose.core.move_smoother import SmootherSettings, smooth_move
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
@@ -865,8 +870,19 @@ class StrapdownTracker(Tracker):
             self._velocity[rows] = velocity
             return covariance, None
         relative = position - position[0]
+        # The angle turned about horizontal and vertical world axes (the final orientation,
+        # the gyro less the running filter's bias).
+        rotation = quat.to_matrix(self._orientation_final[rows])
+        rate = np.einsum("nij,nj->ni", rotation, self._gyroscope[rows] - self._gyroscope_bias[rows])
+        steps = np.diff(self._t[rows], prepend=self._t[first])[:, None]
+        tilt_turned = float(np.sum(np.linalg.norm(rate[:, :2], axis=1) * steps[:, 0]))
+        yaw_turned = float(np.sum(np.abs(rate[:, 2]) * steps[:, 0]))
+        duration = float(self._t[last] - self._t[first])
+        covariance = bounds.smoother_scale**2 * covariance + np.eye(3) * turn_variance(
+            duration, tilt_turned, yaw_turned, bounds
+        )
         bound = bound_move(
-            duration=float(self._t[last] - self._t[first]),
+            duration=duration,
             covariance=covariance,
             peak_speed=float(np.max(np.linalg.norm(velocity, axis=1))),
             farthest=float(np.max(np.linalg.norm(relative, axis=1))),
