@@ -35,9 +35,10 @@ def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
 
 # Rests held by a hand sway more than a table's: wider than the defaults of ``core.rest``.
 HAND_RESTS = RestSettings(
+    accelerometer_std=0.4,
     horizontal_acceleration=0.12,
     vertical_acceleration=0.12,
-    gyroscope_std=0.05,
+    gyroscope_std=0.12,
     smoothness_frame="device",
 )
 

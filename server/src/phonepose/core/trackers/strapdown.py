@@ -605,11 +605,8 @@ class StrapdownTracker(Tracker):
         if not candidates:
             return corrections, segments
         if not self._accepted:
-            first = candidates[0]
-            long = self._t[first[1] - 1] - self._t[first[0]] >= self.settings.long_rest
-            if first[0] != 0 and not long:
-                if first[1] < n:
-                    return corrections, segments
+            first = self._first_rest(candidates, final)
+            if first is None:
                 return corrections, segments
             if dry:
                 return None
@@ -651,6 +648,24 @@ class StrapdownTracker(Tracker):
             self._accepted.append(candidate[0])
             last_start, last = candidate[0], candidate
         return corrections, segments
+
+    def _first_rest(
+        self, candidates: list[tuple[int, int]], final: bool
+    ) -> tuple[int, int] | None:
+        """The first candidate that is surely a rest: one the recording starts in (its first
+        window: the detector cannot flag the samples before it), one of ``long_rest`` s, or
+        the one a finished recording ends in. None: no rest yet."""
+        s = self.settings
+        t = self._t
+        n = t.shape[0]
+        for candidate in candidates:
+            lasted = t[candidate[1] - 1] - t[candidate[0]]
+            if t[candidate[0]] - t[0] <= s.rest.window or lasted >= s.long_rest:
+                return candidate
+            ending = t[n - 1] - t[candidate[1] - 1] <= s.rest.window
+            if final and ending and s.end_rest is not None and lasted >= s.end_rest:
+                return candidate
+        return None
 
     def _lead_in(self, first_start: int) -> None:
         """The recording began moving: velocity is zero at the first rest, so integrate back."""
