@@ -63,6 +63,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             smoother=ESKF_SMOOTHER,
             bounds=BoundSettings(),
             end_rest=0.3,
+            split_speed=0.05,
         ),
     ),
     "smoother": (

@@ -133,6 +133,9 @@ class StrapdownSettings:
     # Fusion's levelling gain: lower, it leaves the calibration's tilt in the rests (missed).
     xio_fusion_gain: float = 0.5  # –, x-io Gait-Tracking's setting
     gates: bool = True  # check candidate rests against the velocity since the last rest
+    # m/s; a refused candidate the move smoothed between its two rests crosses slower than
+    # this is a rest after all (error-state smoother only; None: never).
+    split_speed: float | None = None
     # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
     bounds: BoundSettings | None = None
 
@@ -271,6 +274,8 @@ class StrapdownTracker(Tracker):
         # as (its end, its candidate rests, by start), and the first sample they gave poses of.
         self._pending: list[tuple[int, list[tuple[int, int]], dict[int, int]]] = []
         self._tracked_from = 0
+        # The last solved move's first sample and velocity (m/s, world), before any bound.
+        self._solved_velocity: tuple[int, Array] = (0, np.zeros((0, 3)))
 
     @property
     def orientation_source(self) -> str:
@@ -619,11 +624,13 @@ class StrapdownTracker(Tracker):
         last_start = self._accepted[-1]
         last = (last_start, by_start.get(last_start, last_start + 1))
         following = bisect.bisect_right(candidates, last_start, key=lambda c: c[0])
+        skipped: list[tuple[int, int]] = []  # candidates the gates refused since ``last``
         for candidate in candidates[following:]:
             verdict = self._gate(self._trim(*last), candidate, final)
             if verdict is None:
                 break
             if not verdict:
+                skipped.append(candidate)
                 continue
             if not final and not self._end_window_ready(candidate):
                 break
@@ -638,20 +645,60 @@ class StrapdownTracker(Tracker):
                 self._position[candidate[0]] = base
                 self._orientation_final[candidate[0]] = self._orientation_final[last_start]
                 last_start, last = candidate[0], candidate
+                skipped = []
                 continue
             if dry:
                 return None
-            segments.append(self._solve(self._trim(*last), self._trim(*candidate), last_start))
-            if self._refined_start is not None:
-                self._begin[candidate[0]] = self._refined_start
-            corrections.append(self._correction_from(last_start))
-            self._accepted.append(candidate[0])
-            last_start, last = candidate[0], candidate
+            for rest in (*self._rests_within(last, skipped, candidate, last_start), candidate):
+                segments.append(self._solve(self._trim(*last), self._trim(*rest), last_start))
+                if self._refined_start is not None:
+                    self._begin[rest[0]] = self._refined_start
+                corrections.append(self._correction_from(last_start))
+                self._accepted.append(rest[0])
+                last_start, last = rest[0], rest
+            skipped = []
         return corrections, segments
 
-    def _first_rest(
-        self, candidates: list[tuple[int, int]], final: bool
-    ) -> tuple[int, int] | None:
+    def _rests_within(
+        self,
+        last: tuple[int, int],
+        skipped: list[tuple[int, int]],
+        candidate: tuple[int, int],
+        hold_from: int,
+    ) -> list[tuple[int, int]]:
+        """The refused candidates between two rests that were rests after all.
+
+        The gates judge a candidate with the velocity integrated since the last rest, which
+        a short hand-held rest leaves metres per second off after a few seconds of move. Once
+        the rest after the move is known, the move smoothed between both rests tells: a
+        candidate the smoothed path crosses at under ``split_speed`` (mean over it) is a
+        rest, and the move is solved in two. The trial solve is overwritten by the real ones.
+        """
+        s = self.settings
+        if not skipped or s.split_speed is None or s.correction != "error_state":
+            return []
+        t = self._t
+        inner = [
+            c
+            for c in skipped
+            if t[c[0]] - t[last[1] - 1] >= s.minimum_move
+            and t[candidate[0]] - t[c[1] - 1] >= s.minimum_move
+        ]
+        if not inner:
+            return []
+        refined = self._refined_start
+        self._solve(self._trim(*last), self._trim(*candidate), hold_from)
+        self._refined_start = refined
+        first, velocity = self._solved_velocity
+        out = []
+        for c in inner:
+            a, b = self._trim(*c)
+            speeds = np.linalg.norm(velocity[a - first : b - first], axis=1)
+            if speeds.size and float(np.mean(speeds)) < s.split_speed:
+                out.append(c)
+        return out
+
+    def _first_rest(self, candidates: list[tuple[int, int]], final: bool) -> tuple[int, int] | None:
         """The first candidate that is surely a rest: one the recording starts in (its first
         window: the detector cannot flag the samples before it), one of ``long_rest`` s, or
         the one a finished recording ends in. None: no rest yet."""
@@ -880,6 +927,7 @@ class StrapdownTracker(Tracker):
         displacement's covariance and why the move is unresolved (or None)."""
         bounds = self.settings.bounds
         rows = slice(first, last + 1)
+        self._solved_velocity = (first, velocity)  # as solved, before any bound
         if bounds is None:
             self._position[rows] = base + position
             self._velocity[rows] = velocity
