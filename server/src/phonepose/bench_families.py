@@ -44,6 +44,10 @@ QUICK_SEEDS = 4
 TRACKERS = ("seed", "eskf")  # the thesis, the default; standing still is computed, not run
 STILL = "still"
 ENDPOINT_SLACK_M = 0.30  # m, the endpoint may be this much worse than standing still's
+# m: a position held at a rest sits on the rest's mean, standing still on its first sample;
+# they differ by the hand's sway (≤ 3 mm in the families), so "at most standing still's RMS"
+# is judged to within this.
+SWAY_TOLERANCE_M = 0.005
 LOST_REST_S = 0.8  # s, a true rest this long must be found
 REST_EDGE_S = 0.3  # s, a move's boundary this close to a true rest is in it
 TILT_RATIO = 1.1  # –, tilt RMS against VQF's
@@ -269,7 +273,10 @@ def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
             and t.still_rms_m is not None
             and t.endpoint_m is not None
             and t.still_endpoint_m is not None
-            and (t.rms_m > t.still_rms_m or t.endpoint_m > t.still_endpoint_m + ENDPOINT_SLACK_M)
+            and (
+                t.rms_m > t.still_rms_m + SWAY_TOLERANCE_M
+                or t.endpoint_m > t.still_endpoint_m + ENDPOINT_SLACK_M
+            )
         )
         out.update(
             rms_cm=rms * bench.CM,
@@ -278,7 +285,7 @@ def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
             still_endpoint_mean_cm=still_end * bench.CM,
             endpoint_median_cm=float(np.median([t.endpoint_m for t in with_truth])) * bench.CM,
             trials_worse_than_still=worse,
-            position_pass=rms <= still and end <= still_end + ENDPOINT_SLACK_M,
+            position_pass=rms <= still + SWAY_TOLERANCE_M and end <= still_end + ENDPOINT_SLACK_M,
         )
     errors = [e for t in trials for e in t.errors]
     sigmas: list[float | None] = [s for t in trials for s in t.sigmas]
