@@ -32,7 +32,7 @@ import vqf
 from phonepose import bench
 from phonepose.canonical_csv import read_csv
 from phonepose.core import families, trackers
-from phonepose.core.orientation import FusedOrientation
+from phonepose.core.orientation import FusedOrientation, OrientationSettings, sample_time_for
 from phonepose.core.quaternion import Array
 from phonepose.core.samples import Recording
 from phonepose.core.trackers.base import StartFrame
@@ -102,7 +102,8 @@ def vqf_tilts(recording: Recording) -> tuple[float | None, float | None]:
 def _live_tilt(recording: Recording) -> float | None:
     """The default tracker's live orientation is its running filter's (VQF, project settings)."""
     samples = recording.samples
-    running = FusedOrientation().update(samples.t, samples.gyroscope, samples.accelerometer)
+    settings = OrientationSettings(sample_time=sample_time_for(samples.t))
+    running = FusedOrientation(settings).update(samples.t, samples.gyroscope, samples.accelerometer)
     return _tilt(running.orientation, recording.truth.orientation)
 
 

@@ -22,7 +22,7 @@ from phonepose.core import quaternion as quat
 from phonepose.core import trackers
 from phonepose.core.bounds import distance_sigma
 from phonepose.core.calibration import AccelerometerCalibration
-from phonepose.core.orientation import FusedOrientation
+from phonepose.core.orientation import FusedOrientation, sample_time_for
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestDetector, rest_intervals
 from phonepose.core.samples import Recording, Samples
@@ -128,6 +128,7 @@ def replay(
         name,
         gain=None if calibration is None else calibration.gain,
         bias=None if calibration is None else calibration.bias,
+        sample_time=sample_time_for(recording.samples.t),
     )
     result: Trajectory = run(tracker, recording.samples, chunk=chunk)
     segments = result.segments or (

@@ -50,6 +50,7 @@ class BoundSettings:
     farthest_move: float = 3.0  # m, a solved excursion beyond this from the rest: unresolved
     resolved_weight: float = 0.8  # –, a resolved move keeps at least this share (σ ≤ reach / 2)
     sigma_floor: float = 0.001  # m, the smallest σ reported on any axis
+    heading_drift: float = 0.0087  # rad/s (0.5 °/s), a 6D filter's heading drift with no rest
     # The smoother's covariance is scaled by smoother_scale², and what its model leaves out,
     # which grows with how much the phone turned, is added: (tilt_turn_error · θ_tilt · T²)²
     # + (yaw_turn_error · θ_yaw · T)² per axis, θ the angle turned about horizontal and
@@ -91,11 +92,22 @@ def prior_weight(sigma: Array | float, reach: float) -> Array:
     return np.where(np.isfinite(sigma), weight, 0.0)
 
 
-def dead_reckoning_weight(elapsed: Array, settings: BoundSettings) -> Array:
+def dead_reckoning_weight(
+    elapsed: Array,
+    settings: BoundSettings,
+    *,
+    since_start: Array | None = None,
+    distance: Array | None = None,
+) -> Array:
     """The prior's weight on a position integrated ``elapsed`` s from a rest (0 after
-    ``hold_after``)."""
-    sigma = settings.drift_growth * np.square(elapsed)
-    weight = prior_weight(sigma, settings.reach)
+    ``hold_after``). With ``since_start`` (s since the trial's first sample) and ``distance``
+    (m, the integrated displacement's length), the heading's drift since the start frame was
+    fixed turns that displacement by up to ``heading_drift`` · since_start rad, which counts
+    too: a walk's dead reckoning a minute into a trial points anywhere."""
+    variance = np.square(settings.drift_growth * np.square(elapsed))
+    if since_start is not None and distance is not None:
+        variance = variance + np.square(settings.heading_drift * since_start * distance)
+    weight = prior_weight(np.sqrt(variance), settings.reach)
     return np.where(elapsed <= settings.hold_after, weight, 0.0)
 
 

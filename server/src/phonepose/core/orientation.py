@@ -25,6 +25,23 @@ from phonepose.core.quaternion import Array
 
 NOMINAL_SAMPLE_TIME = 1.0 / 60.0  # s, the browser's usual rate
 MAX_STEP = 1.0  # s; a gap longer than this (a hidden page) is integrated as this long
+RATE_TOLERANCE = 0.25  # –, a recording within this of 60 Hz keeps the nominal sample time
+
+
+def sample_time_for(t: Array) -> float:
+    """The Ts to build VQF with for a whole recording: the browser's 1/60 s unless the
+    recording's median rate is more than 25 % away (an import at 100–400 Hz), then its own.
+
+    VQF's time constants count steps of Ts: at 286 Hz with Ts = 1/60 its 3 s accelerometer
+    time constant acts as 0.6 s and the tilt leans toward every acceleration (4.7° RMS on a
+    real recording where VQF at its own rate keeps 0.4°). Live trials come from browsers at
+    ~60 Hz and keep 1/60, so a replay of one builds the same filter."""
+    if t.shape[0] < 2:
+        return NOMINAL_SAMPLE_TIME
+    median = float(np.median(np.diff(t)))
+    if median <= 0.0 or abs(NOMINAL_SAMPLE_TIME / median - 1.0) <= RATE_TOLERANCE:
+        return NOMINAL_SAMPLE_TIME
+    return median
 
 
 @dataclass(frozen=True)
@@ -77,3 +94,21 @@ class FusedOrientation:
             gyroscope_bias=np.asarray(out["bias"]),
             rest=np.asarray(out["restDetected"], dtype=bool),
         )
+
+
+def offline(
+    t: Array, gyroscope: Array, accelerometer: Array, settings: OrientationSettings
+) -> Array:
+    """VQF's offline estimate (forward and backward over the whole recording) of every
+    sample: (N, 4) device → world. The gyro is scaled by dt / Ts as in
+    :class:`FusedOrientation`."""
+    dt = np.minimum(np.maximum(np.diff(t, prepend=t[0]), 0.0), MAX_STEP)
+    gyro = np.nan_to_num(np.asarray(gyroscope, dtype=np.float64))
+    scaled = np.ascontiguousarray(gyro * (dt / settings.sample_time)[:, None])
+    out = vqf.offlineVQF(
+        scaled,
+        np.ascontiguousarray(accelerometer, np.float64),
+        None,
+        settings.sample_time,
+    )
+    return np.asarray(out["quat6D"])

@@ -7,27 +7,31 @@ A tracker is made by :func:`create` with an optional accelerometer calibration
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
 from phonepose.core.bounds import BoundSettings
 from phonepose.core.move_smoother import SmootherSettings
+from phonepose.core.orientation import NOMINAL_SAMPLE_TIME
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestSettings
 from phonepose.core.trackers.base import Tracker
 from phonepose.core.trackers.seed import SeedSettings, SeedTracker
 from phonepose.core.trackers.strapdown import StrapdownSettings, StrapdownTracker
 
-Factory = Callable[[Array, Array], Tracker]
+Factory = Callable[[Array, Array, float], Tracker]
 
 
-def _seed(gain: Array, bias: Array) -> Tracker:
+def _seed(gain: Array, bias: Array, sample_time: float) -> Tracker:
     return SeedTracker(SeedSettings(gain=gain, bias=bias))
 
 
 def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
-    def factory(gain: Array, bias: Array) -> Tracker:
+    def factory(gain: Array, bias: Array, sample_time: float) -> Tracker:
         settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
+        if sample_time != settings.vqf.sample_time:
+            settings = replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
         return StrapdownTracker(settings, name=name, version=version)
 
     return factory
@@ -64,6 +68,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             bounds=BoundSettings(),
             end_rest=0.3,
             split_speed=0.05,
+            offline_tilt=True,
         ),
     ),
     "smoother": (
@@ -110,10 +115,18 @@ def version(name: str) -> str:
     return create(name).version
 
 
-def create(name: str, *, gain: Array | None = None, bias: Array | None = None) -> Tracker:
-    """A new tracker; raises KeyError for an unknown name."""
+def create(
+    name: str,
+    *,
+    gain: Array | None = None,
+    bias: Array | None = None,
+    sample_time: float = NOMINAL_SAMPLE_TIME,
+) -> Tracker:
+    """A new tracker; raises KeyError for an unknown name. ``sample_time`` (s) is the Ts its
+    orientation filter is built with (``core.orientation.sample_time_for``)."""
     factory = _REGISTRY[name][1]
     return factory(
         np.eye(3) if gain is None else np.asarray(gain, dtype=np.float64),
         np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64),
+        sample_time,
     )

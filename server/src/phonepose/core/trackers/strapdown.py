@@ -26,6 +26,7 @@ from typing import Literal
 
 import numpy as np
 
+from phonepose.core import orientation as orientation_filter
 from phonepose.core import quaternion as quat
 from phonepose.core.attitude import level, two_sided
 from phonepose.core.bounds import (
@@ -136,6 +137,8 @@ class StrapdownSettings:
     # m/s; a refused candidate the move smoothed between its two rests crosses slower than
     # this is a rest after all (error-state smoother only; None: never).
     split_speed: float | None = None
+    # The stored run's tilt from VQF's offline estimate at finish (the heading kept).
+    offline_tilt: bool = False
     # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
     bounds: BoundSettings | None = None
 
@@ -500,11 +503,34 @@ class StrapdownTracker(Tracker):
         assert settled is not None
         corrections, segments = settled
         start = self._tail()
+        if self.settings.offline_tilt and self._n > 1:
+            self._offline_tilt()
+            start = 0
         return Update(
             poses=Poses.empty(),
             corrections=(*corrections, self._correction_from(start)),
             segments=tuple(segments),
         )
+
+    def _offline_tilt(self) -> None:
+        """The stored run's tilt from VQF's offline estimate, its heading kept.
+
+        With the whole recording at hand, VQF run forward and backward levels better than
+        any causal filter and than the smoother's own propagation on fast turns and on walks
+        with no rest (real recordings: 2.1° where the running filter kept 6°). Each final
+        orientation is turned about the world's vertical only (the twist about z of the
+        difference), so the heading, and so every position, stays the tracker's."""
+        t = self._t
+        offline = orientation_filter.offline(
+            t, self._gyroscope, self._calibrated, self.settings.vqf
+        )
+        difference = quat.multiply(self._orientation_final, quat.conjugate(offline))
+        twist = np.zeros_like(difference)
+        twist[:, 0], twist[:, 3] = difference[:, 0], difference[:, 3]
+        norms = np.linalg.norm(twist, axis=1)
+        twist[norms == 0.0] = quat.IDENTITY
+        twist = twist / np.maximum(norms, 1e-12)[:, None]
+        self._orientation_final[:] = quat.normalize(quat.multiply(twist, offline))
 
     def _candidates(self) -> list[tuple[int, int]]:
         """The candidate rests (computed once per block of samples)."""
@@ -717,12 +743,17 @@ class StrapdownTracker(Tracker):
     def _lead_in(self, first_start: int) -> None:
         """The recording began moving: velocity is zero at the first rest, so integrate back."""
         t = self._t[: first_start + 1]
+        bounds = self.settings.bounds
+        if bounds is not None and t[-1] - t[0] > bounds.hold_after:
+            # Moving for longer than a move is trusted before the first rest: where that rest
+            # lies from the start is unknown, so the start is held up to it.
+            self._hold(0, first_start + 1, np.zeros(3))
+            return
         acceleration = self._force_world[: first_start + 1] - GRAVITY * UP
         backwards, _ = integrate(t[::-1], acceleration[::-1])  # from v(first rest) = 0
         velocity = backwards[::-1]
         steps = 0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t)[:, None]
         position = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
-        bounds = self.settings.bounds
         if bounds is not None:
             # Relative to the rest, weighed by the time before it (``core.bounds``); the start
             # stays the origin.
@@ -1040,7 +1071,12 @@ class StrapdownTracker(Tracker):
         else:
             # Dead reckoning weighed against the hand's reach (``core.bounds``): the running
             # sums stay as integrated, only what is reported is bounded.
-            weight = dead_reckoning_weight(t[1:] - state.since, bounds)[:, None]
+            weight = dead_reckoning_weight(
+                t[1:] - state.since,
+                bounds,
+                since_start=t[1:] - self._t[0],
+                distance=np.linalg.norm(position[1:], axis=1),
+            )[:, None]
             self._velocity[done:n] = weight * velocity[1:]
             self._position[done:n] = state.base + weight * position[1:]
         if state.turn is not None:
