@@ -31,11 +31,11 @@ from phonepose.archive import (
     TrialNotFound,
 )
 from phonepose.archive_index import Query as TrialQuery
-from phonepose.canonical_csv import CsvFormatError, read_csv
 from phonepose.core import trackers
+from phonepose.importers import ImportRefused, Input, read_export
 from phonepose.security import Access, AccessDependency, access_granted, require_access
 
-MAX_IMPORT_BYTES = 64 * 1024 * 1024  # bytes, the largest CSV accepted for import
+MAX_IMPORT_BYTES = 64 * 1024 * 1024  # bytes, the largest file accepted for import
 PAGE_MAX = 500  # trials per page at most
 OFFSET_MAX = 1_000_000_000  # trials skipped at most (SQLite's integers end at 2**63)
 PAGE_ALL = 1_000_000  # "every trial", for a paired viewer's listing filtered afterwards
@@ -309,40 +309,67 @@ def list_trials(
 @router.post(
     "/api/trials/import",
     status_code=status.HTTP_201_CREATED,
-    summary="Import a canonical CSV as a new trial",
+    summary="Import a recording (phyphox or Sensor Logger export, trial ZIP, canonical CSV)",
     response_model=TrialMeta,
     responses={
         413: {"description": "larger than 64 MiB"},
-        422: {"description": "not a canonical CSV: the message says what, where"},
+        422: {
+            "description": "not an export this server reads: one sentence says what is "
+            "missing and what to export instead"
+        },
         **STORAGE,
     },
     openapi_extra={
-        "requestBody": {"required": True, "content": {"text/csv": {"schema": {"type": "string"}}}}
+        "requestBody": {
+            "required": True,
+            "content": {
+                "text/csv": {"schema": {"type": "string"}},
+                "application/zip": {"schema": {"type": "string", "format": "binary"}},
+            },
+        }
     },
 )
 async def import_trial(
     request: Request,
     archive: ArchiveDependency,
     access: AccessDependency,
-    name: Annotated[str, Query(max_length=TEXT_MAX, description="the trial's name")] = "",
+    name: Annotated[
+        str, Query(max_length=TEXT_MAX, description="the trial's name (default: the export's)")
+    ] = "",
+    filename: Annotated[
+        str, Query(max_length=TEXT_MAX, description="the uploaded file's name, for the name")
+    ] = "",
+    format_: Annotated[
+        Literal["auto", "phyphox", "sensor-logger", "phonepose", "canonical"],
+        Query(alias="format", description="found from the content when auto"),
+    ] = "auto",
 ) -> dict[str, Any]:
-    """The request body is the CSV (t, ax..az, wx..wz, optional os_q*, la*, truth px..pz and
-    qw..qz). A truth trajectory is stored beside the trial (meta.truth.kind "trajectory")."""
+    """The request body is the file: a phyphox export (zip or one of its CSVs; a zip of two
+    single-sensor exports), a Sensor Logger zip, a trial ZIP of this server, or a canonical
+    CSV (t, ax..az, wx..wz, optional os_q*, la*, truth px..pz and qw..qz). What the export
+    said about itself (app, device, start, rates, files, notes) is in ``meta.source``; a truth
+    trajectory is stored beside the trial (meta.truth.kind "trajectory")."""
     _need_everything(access)
     body = await request.body()
     if len(body) > MAX_IMPORT_BYTES:
-        raise HTTPException(413, "the CSV is over 64 MiB")
+        raise HTTPException(413, "the file is over 64 MiB")
     if not body.strip():
         raise HTTPException(422, "the request body is empty")
     try:
-        recording = await run_in_threadpool(read_csv, body)
-    except CsvFormatError as error:
+        imported = await run_in_threadpool(read_export, [Input(body, filename)], format=format_)
+    except ImportRefused as error:
         raise HTTPException(422, str(error)) from None
 
     def store() -> dict[str, Any]:
         with _http_errors():
             trial_id = archive.import_recording(
-                recording, name=name, tracker=None, phone_id=None, user_agent="import"
+                imported.recording,
+                name=name or imported.name,
+                tracker=None,
+                phone_id=None,
+                user_agent=" ".join(filter(None, (imported.app, imported.app_version))) or "import",
+                label=imported.device or "",
+                source=imported.source(),
             )
             return archive.meta(trial_id)
 

@@ -372,6 +372,31 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _convert(args: argparse.Namespace) -> int:
+    from phonepose.canonical_csv import CsvFormatError, write_csv
+    from phonepose.importers import ImportRefused, Input, read_export
+
+    items = []
+    for path in args.input:
+        try:
+            items.append(Input(Path(path).read_bytes(), Path(path).name))
+        except OSError as error:
+            raise BadInput(f"{path}: {error.strerror}") from None
+    label = " + ".join(args.input)
+    try:
+        imported = read_export(items, format=args.format)
+        text = write_csv(imported.recording)
+    except (ImportRefused, CsvFormatError) as error:
+        raise BadInput(f"{label}: {error}") from None
+    out = Path(args.output)
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as error:
+        raise BadInput(f"{out}: {error.strerror}") from None
+    _print_json({**imported.summary(), "name": imported.name, "output": str(out)})
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     if args.what == "load":
         from phonepose import loadbench
@@ -423,6 +448,24 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--ideal", action="store_true", help="no sensor or delivery errors")
     simulate.add_argument("--table", action="store_true", help="no hand: rests are still")
     simulate.add_argument("--output", "-o", default=None, help="CSV path (a .json goes beside)")
+
+    convert = sub.add_parser(
+        "convert",
+        help="turn a phyphox or Sensor Logger export (or a trial ZIP) into a canonical CSV",
+    )
+    convert.add_argument(
+        "input",
+        nargs="+",
+        help="the export: a zip or CSV; two single-sensor phyphox exports may go together",
+    )
+    convert.add_argument("--output", "-o", required=True, help="the canonical CSV to write")
+    convert.add_argument(
+        "--format",
+        choices=["auto", "phyphox", "sensor-logger", "phonepose", "canonical"],
+        default="auto",
+        help="found from the content when auto (the default)",
+    )
+    convert.add_argument("--json", action="store_true", help="print JSON (the only output)")
 
     bench = sub.add_parser("bench", help="accuracy and speed benchmarks")
     bench.add_argument("what", choices=["accuracy", "speed", "load"])
@@ -493,7 +536,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _vectors(args)
     if args.command == "archive":
         return archive_cli.run(args)
-    commands = {"replay": _replay, "calibrate": _calibrate, "simulate": _simulate, "bench": _bench}
+    commands = {
+        "replay": _replay,
+        "calibrate": _calibrate,
+        "simulate": _simulate,
+        "convert": _convert,
+        "bench": _bench,
+    }
     try:
         return commands[args.command](args)
     except BadInput as error:
