@@ -129,9 +129,8 @@ def clean_stream(file: str, t: Array, values: Array, notes: list[str]) -> Stream
     t, values = t[finite], values[finite]
     kept = first_increasing(t)
     if not bool(np.all(kept)):
-        notes.append(
-            f"{file}: {int(kept.size - np.count_nonzero(kept))} rows whose time did not increase left out"
-        )
+        dropped = int(kept.size - np.count_nonzero(kept))
+        notes.append(f"{file}: {dropped} rows whose time did not increase left out")
     return Stream(file, np.ascontiguousarray(t[kept]), np.ascontiguousarray(values[kept]))
 
 

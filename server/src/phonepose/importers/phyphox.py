@@ -90,9 +90,10 @@ class _Clock:
     offsets: Array  # Unix s − experiment time, from that START on
     pauses: int
 
-    def unix(self, t: Array) -> Array:
+    def unix(self, t: Array, reference: float = 0.0) -> Array:
+        """Unix s − ``reference`` (a nearby Unix time keeps the sub-µs digits of float64)."""
         index = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, None)
-        return np.asarray(t + self.offsets[index])
+        return np.asarray(t + (self.offsets[index] - reference))
 
 
 def _clock(data: bytes, file: str) -> _Clock | None:
@@ -213,6 +214,9 @@ def read(exports: list[Export]) -> Imported:
     parts = [accelerometer, gyroscope] + ([linear] if linear is not None else [])
     exports_used = sorted({part.export for part in parts})
     unix_times = len(exports_used) > 1 and all(clocks[i] is not None for i in exports_used)
+    reference = (
+        min(float(clock.offsets[0]) for clock in clocks if clock is not None) if unix_times else 0.0
+    )
     if len(exports_used) > 1 and not unix_times:
         notes.append("the exports have no meta/time.csv: taken to share one experiment clock")
 
@@ -220,7 +224,7 @@ def read(exports: list[Export]) -> Imported:
         clock = clocks[part.export]
         if not unix_times or clock is None:
             return part.stream
-        return Stream(part.stream.file, clock.unix(part.stream.t), part.stream.values)
+        return Stream(part.stream.file, clock.unix(part.stream.t, reference), part.stream.values)
 
     samples, origin = on_time_base(
         gyroscope=timed(gyroscope),
@@ -232,7 +236,7 @@ def read(exports: list[Export]) -> Imported:
         samples, accelerometer_file=accelerometer.stream.file, gravity_hint=GRAVITY_HINT
     )
     clock = clocks[gyroscope.export]
-    start_unix = origin if unix_times else None
+    start_unix = origin + reference if unix_times else None
     if start_unix is None and clock is not None:
         start_unix = float(clock.unix(np.array([origin]))[0])
     if clock is not None and clock.starts.size > 1:
