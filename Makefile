@@ -24,7 +24,8 @@ bench: $(VENV)/.installed
 # Property-based fuzzing with a large budget (`make test` runs the same tests at a small one).
 fuzz: $(VENV)/.installed
 	PHONEPOSE_FUZZ=long $(BIN)/pytest -q tests/server/test_fuzz_protocol.py \
-		tests/server/test_fuzz_csv.py tests/server/test_fuzz_api.py tests/server/test_fuzz_live.py
+		tests/server/test_fuzz_csv.py tests/server/test_fuzz_import.py tests/server/test_fuzz_api.py \
+		tests/server/test_fuzz_live.py
 
 setup: $(VENV)/.installed web/dist/.built
 

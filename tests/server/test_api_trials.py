@@ -523,3 +523,58 @@ def test_an_unusable_recordings_folder_still_serves_and_tells_the_phone(tmp_path
         assert error["code"] == "storage"
         assert error["message"].startswith("could not create the trial")
     assert client.get("/api/health").status_code == 200
+
+
+# -- imports of the apps' exports ------------------------------------------------------------
+
+
+def test_an_app_export_imports_with_its_source_kept(client: TestClient) -> None:
+    from exports import sensor_logger, source
+
+    poses = source("four-pose", seed=9)
+    response = client.post(
+        "/api/trials/import?filename=2026-01-01_00-00-00.zip",
+        content=sensor_logger(poses, platform="ios"),
+        headers={"Content-Type": "application/zip"},
+    )
+    assert response.status_code == 201, response.text
+    meta = response.json()
+    assert meta["name"] == "2026-01-01_00-00-00" and meta["label"] == "iPhone 13"
+    assert meta["status"] == "imported" and meta["user_agent"] == "Sensor Logger 1.40.1"
+    found = meta["source"]
+    assert found["format"] == "sensor-logger" and found["platform"] == "ios"
+    assert found["sensors"] == ["accelerometer", "gyroscope", "orientation", "linear acceleration"]
+    assert found["rates_hz"]["gyroscope"] == pytest.approx(50.0, rel=1e-3)
+    assert "Gyroscope.csv" in found["files"] and found["start_ms"] > 1_700_000_000_000
+    assert "gyroscope's timestamps" in found["time_base"]
+
+    # Round trip: the trial's CSV imported again gives the same bytes; so does its trial ZIP.
+    exported = client.get(f"/api/trials/{meta['trial_id']}/trial.csv").content
+    again = client.post("/api/trials/import?name=again", content=exported).json()
+    assert client.get(f"/api/trials/{again['trial_id']}/trial.csv").content == exported
+    bundle = client.get(f"/api/trials/{meta['trial_id']}/trial.zip").content
+    reimported = client.post("/api/trials/import", content=bundle).json()
+    assert reimported["name"] == meta["name"] and reimported["source"]["format"] == "phonepose"
+    assert client.get(f"/api/trials/{reimported['trial_id']}/trial.csv").content == exported
+
+    run = client.post(f"/api/trials/{meta['trial_id']}/runs?tracker=smoother-os")
+    assert run.status_code == 200, run.text  # the OS orientation came from Orientation.csv
+
+
+def test_a_refused_export_says_why_and_stores_nothing(client: TestClient) -> None:
+    from exports import phyphox_raw_acceleration, sensor_logger, source, zipped
+
+    poses = source("four-pose", seed=9)
+    cases = {
+        sensor_logger(poses, total=False, gravity=False): "no gravity",
+        phyphox_raw_acceleration(poses): "no gyroscope",
+        zipped({"readme.txt": b"hello"}): "zip of something else",
+    }
+    for body, reason in cases.items():
+        response = client.post("/api/trials/import", content=body)
+        assert response.status_code == 422
+        assert reason in response.json()["detail"]
+    forced = client.post("/api/trials/import?format=phyphox", content=sensor_logger(poses))
+    assert forced.status_code == 422 and "not phyphox" in forced.json()["detail"]
+    assert client.get("/api/trials").json()["total"] == 0
+    assert list((_archive(client).root).glob("2*")) == []

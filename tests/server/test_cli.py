@@ -121,3 +121,71 @@ def test_calibrate_refuses_without_poses(trial: Path) -> None:
 def test_unknown_tracker_is_bad_input(trial: Path) -> None:
     result = _run("replay", "line.csv", "--tracker", "nope", "--json", cwd=trial)
     assert result.returncode == 2 and "unknown tracker" in result.stderr
+
+
+# -- convert ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from exports import phyphox_raw_acceleration, phyphox_raw_rotation, sensor_logger, source
+
+    folder = tmp_path_factory.mktemp("exports")
+    poses = source("four-pose", seed=8)
+    (folder / "2026-01-01_00-00-00.zip").write_bytes(sensor_logger(poses, platform="ios"))
+    (folder / "Acceleration with g 2026-01-01 00-00-00.zip").write_bytes(
+        phyphox_raw_acceleration(poses)
+    )
+    (folder / "Gyroscope 2026-01-01 00-00-00.zip").write_bytes(phyphox_raw_rotation(poses))
+    (folder / "no-gravity.zip").write_bytes(sensor_logger(poses, total=False, gravity=False))
+    return folder
+
+
+def test_convert_prints_what_it_found_and_writes_a_canonical_csv(exported: Path) -> None:
+    from phonepose.canonical_csv import read_csv
+
+    done = _run("convert", "2026-01-01_00-00-00.zip", "-o", "out.csv", "--json", cwd=exported)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert {"format", "device", "samples", "rate_hz", "duration_s", "notes"} <= set(summary)
+    assert summary["format"] == "sensor-logger" and summary["device"] == "iPhone 13"
+    assert summary["rate_hz"] == pytest.approx(50.0, rel=0.01)
+    recording = read_csv((exported / "out.csv").read_bytes())
+    assert len(recording.samples) == summary["samples"]
+    assert recording.samples.accelerometer[0, 2] > 9.5  # face up reads +g, iOS sign undone
+
+    again = _run("convert", "out.csv", "-o", "again.csv", "--format", "canonical", cwd=exported)
+    assert again.returncode == 0, again.stderr
+    assert (exported / "again.csv").read_bytes() == (exported / "out.csv").read_bytes()
+
+
+def test_convert_takes_two_phyphox_exports_together(exported: Path) -> None:
+    done = _run(
+        "convert",
+        "Acceleration with g 2026-01-01 00-00-00.zip",
+        "Gyroscope 2026-01-01 00-00-00.zip",
+        "-o",
+        "pair.csv",
+        cwd=exported,
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["format"] == "phyphox"
+
+
+@pytest.mark.parametrize(
+    ("arguments", "reason"),
+    [
+        (("no-gravity.zip",), "no gravity"),
+        (("Acceleration with g 2026-01-01 00-00-00.zip",), "no gyroscope"),
+        (("2026-01-01_00-00-00.zip", "--format", "phyphox"), "not phyphox"),
+        (("missing.zip",), "No such file"),
+    ],
+)
+def test_convert_refuses_with_exit_2_and_one_line(
+    exported: Path, arguments: tuple[str, ...], reason: str
+) -> None:
+    done = _run("convert", *arguments, "-o", "refused.csv", cwd=exported)
+    assert done.returncode == 2 and done.stdout == ""
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and reason in lines[0], done.stderr
+    assert not (exported / "refused.csv").exists()  # nothing half-written

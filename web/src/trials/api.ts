@@ -32,6 +32,23 @@ export interface TrialMeta {
   hidden_intervals: [number, number][] | null;
   tags: string[] | null;
   format_version: number;
+  source?: ImportSource;
+}
+
+/** What an imported trial's export said about itself (meta.source). */
+export interface ImportSource {
+  format: string;
+  app: string | null;
+  app_version: string | null;
+  device: string | null;
+  platform: string | null;
+  samples: number;
+  rate_hz: number;
+  duration_s: number;
+  sensors: string[];
+  start_ms: number | null;
+  files: string[];
+  notes: string[];
 }
 
 export interface TrialList {

@@ -1,7 +1,8 @@
 /**
  * The trial list: search and filters (name, date, device, tracker, kind, ground truth), newest
  * first, a page at a time; each row opens the trial's page. Filters live in the address, so a
- * reload or the back button keeps them. Also imports a canonical CSV as a new trial.
+ * reload or the back button keeps them. Also imports a recording as a new trial: a phyphox or
+ * Sensor Logger export, a trial ZIP or a canonical CSV, chosen or dropped, and says what it found.
  */
 
 import "./pages.css";
@@ -16,6 +17,7 @@ import {
   truthText,
   type TrialMeta,
 } from "./api";
+import { bundle } from "./bundle";
 
 const PAGE = 50; // trials per page
 const DAY_MS = 86_400_000;
@@ -190,31 +192,76 @@ next.addEventListener("click", () => {
   void load();
 });
 
-// Import a canonical CSV.
+// Import: a file chosen or dropped (several dropped files go as one zip of them).
 const importForm = element<HTMLFormElement>("import-form");
+const importFile = element<HTMLInputElement>("import-file");
+const importResult = element("import-result");
+const dropZone = element("import-drop");
+
+/** "phyphox 1.1.11 on google Pixel 7: accelerometer, gyroscope · 20.5 s, 1025 samples at 50 Hz" */
+function foundText(meta: TrialMeta): string {
+  const source = meta.source;
+  const length = `${(meta.duration_s ?? 0).toFixed(1)} s, ${meta.samples} samples`;
+  if (!source) return length;
+  const app = [source.app ?? source.format, source.app_version].filter(Boolean).join(" ");
+  const device = source.device ? ` on ${source.device}` : "";
+  const rate = source.rate_hz ? ` at ${Math.round(source.rate_hz)} Hz` : "";
+  const notes = source.notes.length ? ` (${source.notes.join("; ")})` : "";
+  return `${app}${device}: ${source.sensors.join(", ")} · ${length}${rate}${notes}`;
+}
+
+async function importFiles(files: File[]): Promise<void> {
+  if (files.length === 0) return;
+  const first = files[0]!;
+  const body: Blob =
+    files.length === 1
+      ? first
+      : new Blob(
+          [bundle(await Promise.all(files.map(async (file) => ({ name: file.name, data: new Uint8Array(await file.arrayBuffer()) }))))],
+          { type: "application/zip" },
+        );
+  const parameters = new URLSearchParams({ filename: first.name });
+  const name = element<HTMLInputElement>("import-name").value.trim();
+  if (name) parameters.set("name", name);
+  importResult.textContent = `importing ${files.map((file) => file.name).join(" + ")}…`;
+  importResult.dataset["state"] = "busy";
+  try {
+    const meta = await getJson<TrialMeta>(`/api/trials/import?${parameters}`, {
+      method: "POST",
+      headers: { "Content-Type": "application/octet-stream" },
+      body,
+    });
+    const link = document.createElement("a");
+    link.href = `/trial/?id=${encodeURIComponent(meta.trial_id)}`;
+    link.textContent = meta.name || meta.trial_id;
+    link.dataset["testid"] = "import-link";
+    const found = document.createElement("span");
+    found.dataset["testid"] = "import-found";
+    found.textContent = foundText(meta);
+    importResult.replaceChildren("Imported ", link, ": ", found);
+    importResult.dataset["state"] = "done";
+    void load();
+  } catch (error) {
+    importResult.textContent = error instanceof Error ? error.message : String(error);
+    importResult.dataset["state"] = "refused";
+  }
+}
+
 importForm.addEventListener("submit", (event) => {
   event.preventDefault();
-  const file = element<HTMLInputElement>("import-file").files?.[0];
-  const result = element("import-result");
-  if (file === undefined) return;
-  const name = element<HTMLInputElement>("import-name").value.trim() || file.name.replace(/\.csv$/i, "");
-  result.textContent = "importing…";
-  getJson<TrialMeta>(`/api/trials/import?name=${encodeURIComponent(name)}`, {
-    method: "POST",
-    headers: { "Content-Type": "text/csv" },
-    body: file,
-  })
-    .then((meta) => {
-      result.replaceChildren("imported: ");
-      const link = document.createElement("a");
-      link.href = `/trial/?id=${encodeURIComponent(meta.trial_id)}`;
-      link.textContent = meta.name || meta.trial_id;
-      result.append(link);
-      void load();
-    })
-    .catch((error: unknown) => {
-      result.textContent = error instanceof Error ? error.message : String(error);
-    });
+  void importFiles([...(importFile.files ?? [])]);
+});
+for (const type of ["dragenter", "dragover"]) {
+  dropZone.addEventListener(type, (event) => {
+    event.preventDefault();
+    dropZone.classList.add("over");
+  });
+}
+dropZone.addEventListener("dragleave", () => dropZone.classList.remove("over"));
+dropZone.addEventListener("drop", (event) => {
+  event.preventDefault();
+  dropZone.classList.remove("over");
+  void importFiles([...(event.dataTransfer?.files ?? [])]);
 });
 
 async function start(): Promise<void> {
