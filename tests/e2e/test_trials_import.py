@@ -15,7 +15,7 @@ from .support import ConsoleErrors, Server, get_json, save_screenshot
 
 # The exports are written by the server tests' fixture module, from the simulator.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server"))
-from exports import (  # noqa: E402
+from exports import (
     phyphox_raw_acceleration,
     phyphox_raw_rotation,
     sensor_logger,
