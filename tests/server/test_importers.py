@@ -193,3 +193,13 @@ def test_not_a_csv_at_all_is_refused() -> None:
         with pytest.raises(ImportRefused) as refused:
             read_export([Input(data)])
         assert reason in _one_line(refused), data
+
+
+def test_damaged_compressed_data_is_refused(poses: Source) -> None:
+    data = bytearray(sensor_logger(poses))
+    # Inside the first entry's deflate stream (its header and name take the first ~60 bytes).
+    for at in range(80, 400, 7):
+        data[at] ^= 0xFF
+    with pytest.raises(ImportRefused) as refused:
+        read_export([Input(bytes(data))])
+    assert "unreadable" in _one_line(refused)

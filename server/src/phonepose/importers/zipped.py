@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import posixpath
 import zipfile
+import zlib
 from dataclasses import dataclass
 
 from phonepose.importers.common import ImportRefused
@@ -82,7 +83,14 @@ def read_zip(data: bytes, *, what: str = "the zip") -> Entries:
         try:
             with archive.open(info) as handle:
                 content = handle.read(min(budget, info.file_size) + 1)
-        except (zipfile.BadZipFile, ValueError, EOFError, OSError, NotImplementedError) as error:
+        except (
+            zipfile.BadZipFile,
+            zlib.error,  # damaged deflate data
+            ValueError,
+            EOFError,
+            OSError,
+            NotImplementedError,  # a compression method this Python lacks
+        ) as error:
             raise ImportRefused(f"{what}: {info.filename[:60]!r} is unreadable ({error})") from None
         except RuntimeError as error:  # encrypted
             raise ImportRefused(f"{what}: {info.filename[:60]!r} is encrypted ({error})") from None
