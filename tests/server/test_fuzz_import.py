@@ -129,3 +129,20 @@ def test_a_damaged_file_inside_an_export_imports_or_is_refused(data: st.DataObje
     damage = data.draw(st.sampled_from([b"", b",", b'"', b"\n", b"NaN", b"\x00", b";", b"1e999"]))
     files[victim] = text[:at] + damage + text[at + data.draw(st.integers(0, 12)) :]
     _import_or_refuse([Input(zipped(files))])
+
+
+def test_a_sensor_logger_time_that_is_not_a_time_is_left_out() -> None:
+    # Found by the fuzz test above: "1e999…" in the ns column.
+    import io
+    import zipfile
+
+    original = sensor_logger(_poses())
+    files = {
+        name: zipfile.ZipFile(io.BytesIO(original)).read(name)
+        for name in zipfile.ZipFile(io.BytesIO(original)).namelist()
+    }
+    lines = files["Accelerometer.csv"].split(b"\n")
+    lines[1] = b"1e999" + lines[1]
+    files["Accelerometer.csv"] = b"\n".join(lines)
+    imported = read_export([Input(zipped(files))])
+    assert "Accelerometer.csv: 1 rows without a time left out" in imported.notes

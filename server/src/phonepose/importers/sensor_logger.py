@@ -24,6 +24,7 @@ import csv
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from phonepose.core.quaternion import Array
 from phonepose.importers.common import (
@@ -65,22 +66,37 @@ def _metadata(entries: Entries) -> dict[str, str]:
     }
 
 
-def _nanoseconds(table: Table) -> Array:
-    """The ``time`` column exactly (int64 ns); float where it is not written as integers."""
-    try:
-        return np.array([int(cell) for cell in table.first_column], dtype=np.int64)
-    except ValueError:
-        return np.round(table.column(0)).astype(np.int64)
+INT64_MAX = 2**63 - 1
+
+
+def _nanoseconds(table: Table) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """The ``time`` column exactly (int64 ns) and which rows hold a usable time."""
+    ns = np.zeros(len(table.first_column), dtype=np.int64)
+    valid = np.ones(len(table.first_column), dtype=bool)
+    for row, cell in enumerate(table.first_column):
+        try:
+            value = int(cell)
+        except ValueError:
+            try:
+                number = float(cell)
+            except ValueError:
+                number = float("nan")
+            value = round(number) if np.isfinite(number) else -1
+        if 0 <= value <= INT64_MAX:
+            ns[row] = value
+        else:
+            valid[row] = False
+    return ns, valid
 
 
 @dataclass(frozen=True)
 class _Raw:
     file: str
-    ns: Array  # (N,) int64, Unix ns
+    ns: NDArray[np.int64]  # (N,) Unix ns
     values: Array  # (N, k)
 
 
-def _raw(entries: Entries, basename: str, axes: tuple[str, ...]) -> _Raw | None:
+def _raw(entries: Entries, basename: str, axes: tuple[str, ...], notes: list[str]) -> _Raw | None:
     """A sensor file's columns ``axes`` (by name) and its times, or None if absent."""
     found = entries.by_basename(basename)
     if found is None:
@@ -94,7 +110,12 @@ def _raw(entries: Entries, basename: str, axes: tuple[str, ...]) -> _Raw | None:
     if missing:
         raise ImportRefused(f"{name} has no column {', '.join(missing)}")
     values = table.values[:, [names.index(axis) for axis in axes]]
-    return _Raw(name, _nanoseconds(table), values)
+    ns, valid = _nanoseconds(table)
+    if not bool(np.all(valid)):
+        notes.append(
+            f"{name}: {int(valid.size - np.count_nonzero(valid))} rows without a time left out"
+        )
+    return _Raw(name, ns[valid], values[valid])
 
 
 def read(entries: Entries, name: str = "") -> Imported:
@@ -105,7 +126,7 @@ def read(entries: Entries, name: str = "") -> Imported:
     standardised = meta.get("standardisation", "").lower() in _TRUE
     xyz = ("x", "y", "z")
     raw = {
-        key: _raw(entries, basename, axes)
+        key: _raw(entries, basename, axes, notes)
         for key, basename, axes in (
             ("gyroscope", "Gyroscope.csv", xyz),
             ("total", "TotalAcceleration.csv", xyz),
