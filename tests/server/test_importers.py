@@ -171,7 +171,7 @@ def test_paths_in_entries_are_never_used(tmp_path: Path, poses: Source) -> None:
     good = zipfile.ZipFile(io.BytesIO(sensor_logger(poses)))
     files = {f"../../{name}": good.read(name) for name in good.namelist()}
     files["/etc/Gyroscope.csv"] = good.read("Gyroscope.csv")
-    with pytest.raises(ImportRefused, match="zip of something else"):
+    with pytest.raises(ImportRefused, match="a path outside it"):
         read_export([Input(zipped(files))])
     assert list(tmp_path.iterdir()) == []  # and nothing was written anywhere
 

@@ -156,6 +156,11 @@ def _detected(items: Sequence[Input]) -> list[tuple[str, Input, Entries | None]]
         label = repr(item.name) if item.name else "the file"
         if is_zip(item.data):
             for export, entries in _unzipped(item):
+                if entries.skipped:
+                    raise ImportRefused(
+                        f"{label} has entries with a path outside it "
+                        f"({entries.skipped[0][:60]!r}): import the export as the app wrote it"
+                    )
                 kind = _zip_format(entries)
                 if kind is None:
                     raise ImportRefused(
@@ -182,6 +187,10 @@ def _detected(items: Sequence[Input]) -> list[tuple[str, Input, Entries | None]]
 
 def read_export(items: Sequence[Input], *, format: str = "auto") -> Imported:
     """Read one export (or a phyphox pair) into one recording; see the module's docstring."""
+    return _read(items, format)
+
+
+def _read(items: Sequence[Input], format: str) -> Imported:
     if format not in FORMATS:
         raise ImportRefused(f"unknown format {format!r}; known: {', '.join(FORMATS)}")
     if not items or not any(item.data.strip() for item in items):

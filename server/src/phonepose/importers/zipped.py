@@ -4,7 +4,7 @@ A zip bomb cannot exhaust memory: the declared sizes are checked before anything
 every entry is read through a bounded read (a lying header stops at the limit), and an
 entry that inflates more than :data:`MAX_RATIO` times its compressed size is refused. Entry
 names are only compared with known file names; one that is absolute or climbs out (``..``)
-is left out, never used.
+is never read, and ``read_export`` refuses its zip.
 """
 
 from __future__ import annotations
