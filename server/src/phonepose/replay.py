@@ -21,6 +21,12 @@ import numpy as np
 from phonepose.core import quaternion as quat
 from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration
+from phonepose.core.lever_arm import (
+    REFERENCE_POINT,
+    REFERENCE_POINT_KEY,
+    SENSOR_POINT_KEY,
+    with_lever_arm,
+)
 from phonepose.core.orientation import FusedOrientation
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestDetector, rest_intervals
@@ -41,6 +47,7 @@ class Replay:
     samples: Recording
     trajectory: Poses  # start frame
     segments: list[dict[str, Any]]
+    lever_arm: Array | None = None  # m, device frame: the sensor's offset from the point tracked
 
     def summary(self) -> dict[str, Any]:
         t = self.samples.samples.t
@@ -58,6 +65,13 @@ class Replay:
             "rest_rule": REST_RULE,
             "frame": "start frame: origin at the first sample, z up, x along the device's "
             "initial horizontal x axis",
+            "point": SENSOR_POINT_KEY if self.lever_arm is None else REFERENCE_POINT_KEY,
+            "point_text": (
+                "the accelerometer (no lever-arm fit)"
+                if self.lever_arm is None
+                else REFERENCE_POINT
+            ),
+            "lever_arm_m": None if self.lever_arm is None else [float(v) for v in self.lever_arm],
         }
 
     def trajectory_csv(self) -> str:
@@ -122,13 +136,21 @@ def replay(
     *,
     calibration: AccelerometerCalibration | None = None,
     chunk: int | None = None,
+    lever_arm: Array | None = None,
 ) -> Replay:
-    """Run a tracker over every sample (in blocks of ``chunk``, or at once)."""
+    """Run a tracker over every sample (in blocks of ``chunk``, or at once).
+
+    ``lever_arm`` (m, device frame): the accelerometer's offset from the reference point; given,
+    its accelerations are removed from the samples first and the poses are of that point
+    (``core.lever_arm``), else of the sensor, as the samples are."""
     name = tracker_name or trackers.default_name()
-    tracker = trackers.create(
-        name,
-        gain=None if calibration is None else calibration.gain,
-        bias=None if calibration is None else calibration.bias,
+    tracker = with_lever_arm(
+        trackers.create(
+            name,
+            gain=None if calibration is None else calibration.gain,
+            bias=None if calibration is None else calibration.bias,
+        ),
+        None if lever_arm is None else np.asarray(lever_arm, dtype=np.float64),
     )
     result: Trajectory = run(tracker, recording.samples, chunk=chunk)
     segments = result.segments or (
@@ -143,4 +165,5 @@ def replay(
         samples=recording,
         trajectory=poses,
         segments=[_segment_json(s, t, frame) for s in segments],
+        lever_arm=None if lever_arm is None else np.asarray(lever_arm, dtype=np.float64),
     )

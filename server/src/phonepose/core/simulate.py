@@ -8,7 +8,11 @@ Frames and units (SI throughout):
 - orientations are quaternions ``[w, x, y, z]`` rotating device vectors into the world
   (``core.quaternion``);
 - the accelerometer measures the specific force ``f = Rᵀ (a_world + [0, 0, g])`` in m/s² (face
-  up reads ``+g`` on z), the gyroscope the body rate ``ω`` in rad/s (device frame).
+  up reads ``+g`` on z), the gyroscope the body rate ``ω`` in rad/s (device frame);
+- lever arm (``lever_arm``, default none): the accelerometer sits at ``r`` (m, device frame) from
+  the tracked reference point (the middle of the bottom edge, ``core.lever_arm``) and reads the
+  specific force there, ``f + ω × (ω × r) + α × r`` (α = dω/dt, device frame); the truth stays
+  that of the reference point and the gyroscope is the same everywhere in the rigid body.
 
 How the truth is made: every trajectory is a sum of analytic position terms (minimum-jerk
 moves, ``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵``, arcs, hand sway) and a product of rotations about fixed
@@ -159,6 +163,11 @@ _CALIBRATION_SEQUENCES: dict[str, tuple[str, ...]] = {
 _PHONE_STREAM = 0  # SeedSequence keys keep the phone, run and calibration draws independent
 _RUN_STREAM = 1
 _CALIBRATION_STREAM = 2
+_LEVER_ARM_STREAM = 3
+
+# --- lever arm (draw_lever_arm) ---
+LEVER_ARM_CENTRE_LIMITS = (0.04, 0.04, 0.003)  # m, ± the sensor's offset from the body's centre
+ANGULAR_ACCELERATION_STEP = 1e-4  # s, central difference of the exact body rate for α
 
 Vector3 = tuple[float, float, float]
 Matrix3 = tuple[Vector3, Vector3, Vector3]
@@ -257,6 +266,18 @@ def draw_phone(seed: int) -> PhoneErrors:
         os_lag=float(rng.uniform(*OS_LAG_RANGE)),
         os_tilt_time_constant=float(rng.uniform(*OS_TILT_TIME_CONSTANT_RANGE)),
     )
+
+
+def draw_lever_arm(seed: int) -> Vector3:
+    """Where one phone's accelerometer sits: m, device frame, from the reference point.
+
+    Drawn uniform within :data:`LEVER_ARM_CENTRE_LIMITS` of the centre of a
+    :data:`PHONE_SIZE` body; the reference point, the middle of the bottom edge, lies half the
+    body's height below the centre (−y), so the arm's y is that much longer.
+    """
+    rng = np.random.default_rng([seed, _LEVER_ARM_STREAM])
+    from_centre = rng.uniform(-1.0, 1.0, 3) * np.asarray(LEVER_ARM_CENTRE_LIMITS)
+    return _vector3(from_centre + np.array([0.0, 0.5 * PHONE_SIZE[1], 0.0]))
 
 
 # ------------------------------------------------------------------------------------------
@@ -688,15 +709,38 @@ def _delivery_times(
     return t[keep], gaps
 
 
+def _lever_arm_force(motion: _Motion, t: Array, rate: Array, lever_arm: Vector3 | None) -> Array:
+    """(N, 3) m/s², device frame: ω × (ω × r) + α × r, what the sensor at r feels besides f.
+
+    α by a central difference of the exact body rate (error O(step²), far below the noise)."""
+    if lever_arm is None or not any(lever_arm):
+        return np.zeros_like(rate)
+    r = np.asarray(lever_arm, dtype=np.float64)
+    step = ANGULAR_ACCELERATION_STEP
+    angular_acceleration = (
+        _evaluate(motion, t + step).angular_rate - _evaluate(motion, t - step).angular_rate
+    ) / (2.0 * step)
+    return np.cross(rate, np.cross(rate, r)) + np.cross(angular_acceleration, r)
+
+
 def _measure(
-    kinematics: _Kinematics, phone: PhoneErrors, noise_rate_hz: float, rng: np.random.Generator
+    kinematics: _Kinematics,
+    phone: PhoneErrors,
+    noise_rate_hz: float,
+    rng: np.random.Generator,
+    lever_force: Array | None = None,
 ) -> tuple[Array, Array]:
-    """Unrounded accelerometer (m/s²) and gyroscope (rad/s) readings, device frame."""
+    """Unrounded accelerometer (m/s²) and gyroscope (rad/s) readings, device frame.
+
+    ``lever_force``: what the sensor's offset from the reference point adds (m/s²)."""
     n = kinematics.position.shape[0]
     accelerometer_sigma = phone.accelerometer_noise_density * np.sqrt(noise_rate_hz)
     gyroscope_sigma = phone.gyroscope_noise_density * np.sqrt(noise_rate_hz)
+    force = kinematics.specific_force
+    if lever_force is not None:
+        force = force + lever_force
     accelerometer = (
-        kinematics.specific_force @ np.asarray(phone.accelerometer_matrix).T
+        force @ np.asarray(phone.accelerometer_matrix).T
         + np.asarray(phone.accelerometer_bias)
         + rng.normal(0.0, 1.0, (n, 3)) * accelerometer_sigma
     )
@@ -778,13 +822,18 @@ def _interpolate_orientation(t_grid: Array, orientation: Array, t: Array) -> Arr
 
 
 def _os_orientation(
-    motion: _Motion, phone: PhoneErrors, rng: np.random.Generator, t: Array
+    motion: _Motion,
+    phone: PhoneErrors,
+    rng: np.random.Generator,
+    t: Array,
+    lever_arm: Vector3 | None = None,
 ) -> Array:
     """The OS's unrounded orientation estimate at the delivery times t (lag included)."""
     period = 1.0 / OS_FILTER_RATE_HZ
     t_grid = np.arange(-OS_WARMUP - phone.os_lag, motion.duration + period, period)
     kinematics = _evaluate(motion, t_grid)
-    accelerometer, gyroscope = _measure(kinematics, phone, OS_FILTER_RATE_HZ, rng)
+    lever_force = _lever_arm_force(motion, t_grid, kinematics.angular_rate, lever_arm)
+    accelerometer, gyroscope = _measure(kinematics, phone, OS_FILTER_RATE_HZ, rng, lever_force)
     # The OS has calibrated its gyroscope bias away; the slow yaw drift stands for what is left.
     gyroscope = gyroscope - np.asarray(phone.gyroscope_bias)
     # Start levelled on the first accelerometer reading, heading = truth + the OS yaw offset.
@@ -804,6 +853,7 @@ def _render(
     rate_hz: float,
     ideal: bool,
     rng: np.random.Generator,
+    lever_arm: Vector3 | None = None,
 ) -> tuple[Samples, Truth, dict[str, object]]:
     """Sample the motion at delivery times through the phone's sensors and the browser."""
     if not rate_hz > 0.0:
@@ -814,14 +864,16 @@ def _render(
         position=kinematics.position - kinematics.position[0],
         orientation=quat.canonical(kinematics.orientation),
     )
-    accelerometer, gyroscope = _measure(kinematics, phone, rate_hz, rng)
+    lever_force = _lever_arm_force(motion, t, kinematics.angular_rate, lever_arm)
+    accelerometer, gyroscope = _measure(kinematics, phone, rate_hz, rng, lever_force)
     if ideal:
         os_orientation = truth.orientation
-        linear_acceleration = quat.rotate(
-            quat.conjugate(kinematics.orientation), kinematics.acceleration
+        linear_acceleration = (
+            quat.rotate(quat.conjugate(kinematics.orientation), kinematics.acceleration)
+            + lever_force
         )
     else:
-        os_unrounded = _os_orientation(motion, phone, rng, t)
+        os_unrounded = _os_orientation(motion, phone, rng, t, lever_arm)
         gravity_device = STANDARD_GRAVITY * quat.rotate(quat.conjugate(os_unrounded), UP)
         linear_acceleration = round_to_step(accelerometer - gravity_device, ACCELEROMETER_ROUNDING)
         os_orientation = quat.canonical(round_orientation_like_browser(os_unrounded))
@@ -846,6 +898,8 @@ def _render(
         },
         "dropped_gaps": gaps,
     }
+    if lever_arm is not None:
+        metadata["lever_arm_m"] = list(lever_arm)
     return samples, truth, metadata
 
 
@@ -870,8 +924,13 @@ def simulate(
     ideal: bool = False,
     hand: bool = True,
     phone: PhoneErrors | None = None,
+    lever_arm: Vector3 | None = None,
 ) -> Recording:
     """A recording of one scripted trajectory (see :data:`TRAJECTORIES`) with its truth.
+
+    ``lever_arm`` (m, device frame): the accelerometer's offset from the reference point whose
+    truth is given (see :func:`draw_lever_arm`); None puts it at that point (metadata
+    ``lever_arm_m`` when given).
 
     ``phone`` defaults to ``draw_phone(seed)``; ``ideal=True`` turns off every error (sensor,
     hand, jitter, drops, rounding, OS) and samples at exactly ``rate_hz``; ``hand=False`` is a
@@ -894,7 +953,9 @@ def simulate(
         hand_draw = _draw_hand(rng)
         motion = _with_hand(motion, hand_draw)
         hand_description = hand_draw.description
-    samples, truth, metadata = _render(motion, phone=phone, rate_hz=rate_hz, ideal=ideal, rng=rng)
+    samples, truth, metadata = _render(
+        motion, phone=phone, rate_hz=rate_hz, ideal=ideal, rng=rng, lever_arm=lever_arm
+    )
     metadata = {
         "trajectory": trajectory,
         "seed": seed,
