@@ -598,3 +598,37 @@ def test_each_commit_mode_acknowledges_what_it_stored(tmp_path: Path, mode: str)
         _receive_until(phone, "trial_stopped")
     stored = (tmp_path / "recordings" / trial_id / "samples.jsonl").read_text().splitlines()
     assert [json.loads(line)["seq"] for line in stored] == [0, 1, 2]
+
+
+def test_lever_arm_trial_fits_stores_and_moves_the_tracked_point(client: TestClient) -> None:
+    """Corner turns as a lever_arm trial: the fit is stored with the device's calibration, and
+    the next trial's poses and result are of the reference point; without a fit, of the sensor."""
+    from phonepose.core.simulate_lever_arm import simulate_corner_turns
+
+    turns = simulate_corner_turns(seed=7)
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-arm"})
+        _receive_until(phone, "welcome")
+        phone.send_json({"type": "trial_start"})
+        assert _receive_until(phone, "trial_started")["point"] == "accelerometer"
+        phone.send_json({"type": "trial_start", "kind": "lever_arm", "phone_width_m": 0.072})
+        _receive_until(phone, "trial_started")
+        for batch in _wire_batches(turns.recording, size=60):
+            phone.send_json(batch)
+            _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        stopped = _receive_until(phone, "trial_stopped")
+        assert stopped["calibration_error"] is None
+        arm = stopped["calibration"]["lever_arm"]
+        assert arm["offset_m"] == pytest.approx(turns.lever_arm.tolist(), abs=0.004)
+        assert arm["stated_width_m"] == 0.072 and "mm from" in arm["text"]
+        phone.send_json({"type": "trial_start"})
+        started = _receive_until(phone, "trial_started")
+        assert started["point"] == "bottom_edge_middle"
+        assert started["calibration_id"] == stopped["calibration"]["calibration_id"]
+        phone.send_json(_batch(0, 0, count=6))
+        assert _receive_until(phone, "pose")["point"] == "bottom_edge_middle"
+        phone.send_json({"type": "trial_stop"})
+        result = _receive_until(phone, "trial_stopped")["result"]
+    assert result["point"] == "bottom_edge_middle"
+    assert result["lever_arm_m"] == pytest.approx(arm["offset_m"])

@@ -34,7 +34,7 @@ import numpy as np
 from phonepose.archive import Archive, ArchiveError, CalibrationNotFound
 from phonepose.archive_index import json_safe
 from phonepose.bench import per_axis_percent_error, truth_in_start_frame
-from phonepose.core import trackers
+from phonepose.core import lever_arm, trackers
 from phonepose.core.calibration import AccelerometerCalibration
 from phonepose.core.samples import Recording
 from phonepose.replay import Replay, replay
@@ -144,8 +144,13 @@ def compute_run(archive: Archive, *, trial_id: str, tracker: str) -> dict[str, A
     if len(recording.samples) < 2:
         raise RunError(f"trial {trial_id} has fewer than 2 samples: nothing to track")
     calibration_id, calibration = _calibration_of(archive, meta)
+    arm = (
+        lever_arm.offset_of(archive.calibration(calibration_id))
+        if calibration_id is not None and meta.get("kind") not in ("calibration", "lever_arm")
+        else None
+    )
     try:
-        result = replay(recording, tracker, calibration=calibration)
+        result = replay(recording, tracker, calibration=calibration, lever_arm=arm)
     except Exception as error:  # a tracker bug must not take the server down
         raise RunError(f"tracker {tracker} failed on trial {trial_id}: {error}") from error
     poses = result.trajectory

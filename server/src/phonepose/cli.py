@@ -377,6 +377,10 @@ def _bench(args: argparse.Namespace) -> int:
         from phonepose import loadbench
 
         return loadbench.main(args)
+    if args.what == "lever-arm":
+        from phonepose import bench_lever_arm
+
+        return bench_lever_arm.main(args)
     from phonepose import bench
 
     return bench.main(args)
@@ -425,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--output", "-o", default=None, help="CSV path (a .json goes beside)")
 
     bench = sub.add_parser("bench", help="accuracy and speed benchmarks")
-    bench.add_argument("what", choices=["accuracy", "speed", "load"])
+    bench.add_argument("what", choices=["accuracy", "speed", "load", "lever-arm"])
     bench.add_argument("--quick", action="store_true", help="fewer seeds: under a minute")
     bench.add_argument("--seeds", type=int, default=None, help="Monte-Carlo seeds per case")
     bench.add_argument(

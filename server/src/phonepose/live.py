@@ -35,7 +35,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from phonepose import protocol
 from phonepose.archive import Archive, ArchiveError, TrialWriter, commit, commit_mode_available
-from phonepose.core import trackers
+from phonepose.core import lever_arm, trackers
 from phonepose.core.calibration import AccelerometerCalibration, CalibrationError, calibrate
 from phonepose.core.samples import Samples
 from phonepose.pairing import Pairings, ViewerSession
@@ -147,6 +147,7 @@ class Trial:
     kind: str
     truth: dict[str, Any] | None = None
     calibration_id: str | None = None
+    stated_width_m: float | None = None  # m, kind lever_arm: the phone's width as the user gave it
     hidden_intervals: list[list[float | None]] = field(default_factory=list)
     next_seq: int = 0
     samples: int = 0
@@ -620,6 +621,7 @@ class Hub:
             writer = self.archive.reopen(trial_id)
             recording = self.archive.recording(trial_id)
             calibration = self._stored_calibration(meta.get("calibration_id"))
+            arm = self._stored_lever_arm(meta.get("calibration_id"), str(meta.get("kind")))
         except ArchiveError as error:
             log.warning("trial %s of %s not resumed: %s", trial_id, phone.phone_id, error)
             return
@@ -629,7 +631,7 @@ class Hub:
         truth = meta.get("truth")
         trial = Trial(
             writer=writer,
-            spec=_spec(trial_id, phone.phone_id, name, calibration, truth),
+            spec=_spec(trial_id, phone.phone_id, name, calibration, truth, arm),
             kind=str(meta.get("kind") or "trial"),
             truth=truth if isinstance(truth, dict) else None,
             calibration_id=meta.get("calibration_id"),
@@ -668,6 +670,13 @@ class Hub:
             return AccelerometerCalibration.from_json(summary["model"])
         except (KeyError, ValueError, TypeError):
             return None
+
+    def _stored_lever_arm(self, calibration_id: Any, kind: str) -> list[float] | None:
+        """The lever arm a trial's calibration carries; none for the fits' own recordings."""
+        if not isinstance(calibration_id, str) or kind in ("calibration", "lever_arm"):
+            return None
+        offset = lever_arm.offset_of(self.archive.calibration(calibration_id))
+        return None if offset is None else [float(v) for v in offset]
 
     def _pair(self, message: Hello, phone: Phone) -> bool:
         self._audiences_changed()
@@ -736,6 +745,10 @@ class Hub:
                 "unknown_tracker", f"no tracker {name!r}; known: {', '.join(trackers.names())}"
             )
         calibration_id, calibration = self._calibration_for(phone, message)
+        try:
+            arm = self._stored_lever_arm(calibration_id, message.kind)
+        except ArchiveError:
+            arm = None
         if phone.trial is not None:
             await self._close_trial(phone, status="complete")
         truth = message.truth.model_dump() if message.truth is not None else None
@@ -756,10 +769,11 @@ class Hub:
             raise ProtocolError("storage", str(error)) from None
         phone.trial = Trial(
             writer=writer,
-            spec=_spec(writer.trial_id, phone.phone_id, name, calibration, truth),
+            spec=_spec(writer.trial_id, phone.phone_id, name, calibration, truth, arm),
             kind=message.kind,
             truth=truth,
             calibration_id=calibration_id,
+            stated_width_m=message.phone_width_m,
         )
         await self._track(phone, phone.trial, None)
         phone.sample_times.clear()
@@ -770,6 +784,7 @@ class Hub:
             "tracker": name,
             "kind": message.kind,
             "calibration_id": calibration_id,
+            "point": phone.trial.spec.point,
         }
 
     def _visibility(self, phone: Phone, message: Visibility) -> None:
@@ -803,10 +818,59 @@ class Hub:
             return None, str(error)
         summary = calibration_summary(fitted, device_id=phone.phone_id, created_ms=int(_now_ms()))
         summary["trial_id"] = trial.trial_id
+        # The sensor has not moved in the phone: a new accelerometer fit keeps the lever arm.
+        current = self._current_calibration(phone.phone_id)
+        if current is not None and isinstance(current.get("lever_arm"), dict):
+            summary["lever_arm"] = current["lever_arm"]
         try:
             summary["calibration_id"] = self.archive.save_calibration(phone.phone_id, summary)
         except ArchiveError as error:
             return None, f"the calibration could not be stored: {error}"
+        return summary, None
+
+    def _fit_lever_arm(
+        self, phone: Phone, trial: Trial
+    ) -> tuple[dict[str, Any] | None, str | None]:
+        """The sensor's position from the corner turns, stored with the device's calibration
+        (a copy of the current one, or of none, with ``lever_arm`` added)."""
+        try:
+            recording = self.archive.recording(trial.trial_id)
+            current = (
+                self.archive.calibration(trial.calibration_id) if trial.calibration_id else None
+            )
+        except ArchiveError as error:
+            return None, f"the recording cannot be read: {error}"
+        samples = recording.samples
+        model = (
+            AccelerometerCalibration.identity()
+            if current is None
+            else AccelerometerCalibration.from_json(current["model"])
+        )
+        try:
+            fit = lever_arm.fit_lever_arm(
+                samples.t,
+                model.apply(samples.accelerometer),
+                samples.gyroscope,
+                stated_width=trial.stated_width_m,
+            )
+        except lever_arm.LeverArmError as error:
+            return None, str(error)
+        created = int(_now_ms())
+        if current is None:
+            summary = calibration_summary(model, device_id=phone.phone_id, created_ms=created)
+            summary["verdict"] = "none"
+            summary["verdict_text"] = "no accelerometer calibration (the lever arm only)"
+        else:
+            summary = {
+                k: v for k, v in current.items() if k not in ("calibration_id", "created_ms")
+            }
+            summary["created_ms"] = created
+        summary["lever_arm"] = {**fit.to_json(), "text": lever_arm.describe(fit)}
+        summary["lever_arm_trial_id"] = trial.trial_id
+        try:
+            summary["calibration_id"] = self.archive.save_calibration(phone.phone_id, summary)
+        except ArchiveError as error:
+            return None, f"the lever arm could not be stored: {error}"
         return summary, None
 
     async def _final(self, phone: Phone, trial: Trial) -> Final:
@@ -851,8 +915,9 @@ class Hub:
             "kind": trial.kind,
         }
         fields: dict[str, Any] = {}
-        if trial.kind == "calibration":
-            calibration, problem = self._fit_calibration(phone, trial)
+        if trial.kind in ("calibration", "lever_arm"):
+            fit = self._fit_calibration if trial.kind == "calibration" else self._fit_lever_arm
+            calibration, problem = fit(phone, trial)
             stopped["calibration"] = calibration
             stopped["calibration_error"] = problem
             fields["calibration_result_id"] = calibration and calibration["calibration_id"]
@@ -1212,8 +1277,10 @@ def _spec(
     tracker_name: str,
     calibration: AccelerometerCalibration | None,
     truth: dict[str, Any] | None,
+    arm: list[float] | None = None,
 ) -> TrialSpec:
     return TrialSpec(
+        lever_arm=arm,
         trial_id=trial_id,
         phone_id=phone_id,
         tracker_name=tracker_name,
@@ -1233,6 +1300,8 @@ def _no_final(trial: Trial, problem: str) -> Final:
         "measurements": [],
         "truth": trial.truth,
         "error_m": None,
+        "point": trial.spec.point,
+        "lever_arm_m": trial.spec.lever_arm,
     }
     position = orjson.loads(trial.last_pose)["p"] if trial.last_pose else [0.0, 0.0, 0.0]
     return Final([], result, [], "unknown", position, failed=problem)

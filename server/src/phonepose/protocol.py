@@ -156,11 +156,18 @@ Truth = Annotated[DistanceTruth | SemicircleTruth, Field(discriminator="kind")]
 class TrialStart(_Message):
     type: Literal["trial_start"]
     name: Name = ""
-    kind: Literal["trial", "calibration", "measure"] = "trial"
+    kind: Literal["trial", "calibration", "measure", "lever_arm"] = "trial"
     tracker: Identifier | None = None
     truth: Truth | None = Field(default=None, description="ground truth the user states")
     calibration_id: Identifier | None = Field(
         default=None, description='null: the device\'s current calibration; "none": no calibration'
+    )
+    phone_width_m: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=0.3,
+        description="m, kind lever_arm: the phone's width as the user gave it (checked against "
+        "the distance between the two corners turned about)",
     )
 
 

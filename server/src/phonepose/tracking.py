@@ -44,6 +44,7 @@ import orjson
 from phonepose.core import quaternion as quat
 from phonepose.core import trackers
 from phonepose.core.calibration import GRAVITY
+from phonepose.core.lever_arm import REFERENCE_POINT_KEY, SENSOR_POINT_KEY, with_lever_arm
 from phonepose.core.samples import Samples
 from phonepose.core.trackers.base import (
     Correction,
@@ -103,6 +104,14 @@ class TrialSpec:
     gain: list[list[float]] | None = None
     bias: list[float] | None = None
     truth: dict[str, Any] | None = None
+    # m, device frame: the accelerometer's offset from the reference point (core.lever_arm);
+    # None: no fit, the poses are of the sensor as before
+    lever_arm: list[float] | None = None
+
+    @property
+    def point(self) -> str:
+        """What the poses are of: the reference point, or the accelerometer (no fit)."""
+        return SENSOR_POINT_KEY if self.lever_arm is None else REFERENCE_POINT_KEY
 
 
 @dataclass
@@ -142,10 +151,13 @@ class TrialTracking:
 
     def __init__(self, spec: TrialSpec) -> None:
         self.spec = spec
-        self.tracker = trackers.create(
-            spec.tracker_name,
-            gain=None if spec.gain is None else np.asarray(spec.gain, dtype=np.float64),
-            bias=None if spec.bias is None else np.asarray(spec.bias, dtype=np.float64),
+        self.tracker = with_lever_arm(
+            trackers.create(
+                spec.tracker_name,
+                gain=None if spec.gain is None else np.asarray(spec.gain, dtype=np.float64),
+                bias=None if spec.bias is None else np.asarray(spec.bias, dtype=np.float64),
+            ),
+            None if spec.lever_arm is None else np.asarray(spec.lever_arm, dtype=np.float64),
         )
         self.start_frame = StartFrame()
         self.builder = TrajectoryBuilder()
@@ -273,6 +285,7 @@ class TrialTracking:
                 "p": position[-1],
                 "v": velocity[-1],
                 "rest": bool(poses.rest[-1]),
+                "point": self.spec.point,
                 "path": [[row[0], *p] for row, p in zip(fine_rows, position, strict=True)],
                 "series": {
                     "t": t,
@@ -354,6 +367,8 @@ class TrialTracking:
             "measurements": self.measurements,
             "truth": truth,
             "error_m": None if error is None else round(error, 5),
+            "point": self.spec.point,
+            "lever_arm_m": self.spec.lever_arm,
         }
 
 

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from phonepose.core import quaternion as quat
 from phonepose.core.quaternion import Array
@@ -262,12 +263,14 @@ def _prepare(t: Array, accelerometer: Array, gyroscope: Array) -> _Prepared:
     for start, stop in _runs(slow):
         if t[stop - 1] - t[start] >= MIN_REST_DURATION:
             still[start:stop] = True
-    return _Prepared(rate, angular_acceleration, smoothed_accelerometer, gravity_matrix, bouts, still)
+    return _Prepared(
+        rate, angular_acceleration, smoothed_accelerometer, gravity_matrix, bouts, still
+    )
 
 
 def _solve(
     prepared: _Prepared, groups: list[list[tuple[int, int]]], fit_z: bool
-) -> tuple[Array, Array, Array, Array]:
+) -> tuple[Array, Array, Array, NDArray[np.intp]]:
     """Least squares of (2) with a constant accelerometer offset b (what a calibration left):
     parameters [g₀ (3), b (3), r_p per group (2 or 3)], their (AᵀA)⁻¹, the residuals (M, 3)
     and the fitted sample indices. g₀'s and b's z are one column when the turns are about z only:
@@ -276,7 +279,7 @@ def _solve(
     per_group = axes
     rows: list[Array] = []
     targets: list[Array] = []
-    indices: list[Array] = []
+    indices: list[NDArray[np.intp]] = []
     columns = _CONSTANTS + per_group * len(groups)
     for group_index, group in enumerate(groups):
         for start, stop in group:
@@ -302,7 +305,7 @@ def _solve(
     design = np.vstack(rows)
     target = np.concatenate(targets)
     normal = design.T @ design
-    inverse = np.linalg.pinv(normal)
+    inverse = np.asarray(np.linalg.pinv(normal), dtype=np.float64)
     parameters = inverse @ (design.T @ target)
     residuals = (target - design @ parameters).reshape(-1, 3)
     return parameters, inverse, residuals, np.concatenate(indices)
@@ -339,9 +342,7 @@ def fit_lever_arm(
     mean_up = np.median(accelerometer, axis=0)
     tilt = np.degrees(np.arccos(np.clip(mean_up[2] / np.linalg.norm(mean_up), -1.0, 1.0)))
     if tilt > MAX_TILT_DEG:
-        raise LeverArmError(
-            f"the phone was tilted {tilt:.0f}°; lay it flat, screen up, on a table"
-        )
+        raise LeverArmError(f"the phone was tilted {tilt:.0f}°; lay it flat, screen up, on a table")
     # The end of the last sample's interval for _turned's diff.
     t_ext = np.concatenate([t, [t[-1] + (t[-1] - t[-2])]])
     prepared = _prepare(t, accelerometer, gyroscope)
@@ -518,6 +519,28 @@ class LeverArmTracker(Tracker):
 
     def finish(self) -> Update:
         return self.inner.finish()
+
+
+def offset_of(summary: dict[str, Any] | None) -> Array | None:
+    """The lever arm a calibration summary carries (``summary["lever_arm"]``), or None."""
+    if not summary or not isinstance(summary.get("lever_arm"), dict):
+        return None
+    try:
+        return LeverArmFit.from_json(summary["lever_arm"]).offset
+    except (KeyError, ValueError, TypeError):
+        return None
+
+
+def describe(fit: LeverArmFit) -> str:
+    """One line for the phone and the trial pages: the offset, its 1σ, the width check."""
+    x, y, _ = (1000.0 * v for v in fit.offset)
+    sx, sy, _ = (1000.0 * v for v in fit.sigma)
+    text = (
+        f"sensor at x {x:+.1f} ± {sx:.1f} mm, y {y:+.1f} ± {sy:.1f} mm from {REFERENCE_POINT}"
+        f"{'' if fit.z_observed else ' (z taken as half the thickness)'}; the corners were "
+        f"{1000.0 * fit.width:.0f} mm apart"
+    )
+    return text + "".join(f"; {warning}" for warning in fit.warnings)
 
 
 def with_lever_arm(tracker: Tracker, offset: Array | None) -> Tracker:

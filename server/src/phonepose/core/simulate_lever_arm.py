@@ -29,6 +29,7 @@ from phonepose.core.samples import Recording
 
 # The simulator's building blocks, used as they are so these motions get the same error model.
 from phonepose.core.simulate import (
+    TimeFunction,
     _angle_step,
     _constant_angle,
     _draw_hand,
@@ -42,7 +43,6 @@ from phonepose.core.simulate import (
     _sinusoids,
     _vector_sinusoids,
     _with_hand,
-    TimeFunction,
 )
 
 FAMILIES: tuple[str, ...] = ("semicircle", "rotation_in_place", "figure8_tilt", "tape_turn")
