@@ -604,3 +604,103 @@ def test_layout_fits_small_screens_with_large_targets(
         page.get_by_test_id("calibrate-cancel").click()
     finally:
         context.close()
+
+
+# -- find the sensor ----------------------------------------------------------------------------
+
+LEVER_ARM = (0.012, 0.061, 0.0005)  # m, the simulated sensor's offset from the bottom edge's middle
+LEVER_SEED = 11
+LEVER_TIMEOUT = 60.0  # s for one corner's turns, looped until the page has counted enough
+
+
+def test_find_the_sensor_recovers_a_simulated_lever_arm(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    """The wizard's lever-arm step end to end: the simulator's corner turns (phone-grade errors,
+    the sensor at LEVER_ARM) pushed through the virtual sensors; the page checks the motion and
+    counts the turning, the server fits and stores the sensor's position, and the trial page
+    then says the positions are of the bottom edge's middle."""
+    import numpy as np
+
+    from phonepose.core import simulate as sim
+    from phonepose.core.simulate_lever_arm import simulate_corner_turns
+
+    turns = simulate_corner_turns(
+        seed=LEVER_SEED, phone=sim.draw_phone(LEVER_SEED), lever_arm=LEVER_ARM, rate_hz=240.0
+    )
+    recording = turns.recording
+    samples, truth = recording.samples, recording.truth
+    assert truth.orientation is not None
+    moves: list[dict[str, float]] = recording.metadata["moves"]  # type: ignore[assignment]
+
+    def state_at(t: float) -> MotionState:
+        """The recording's readings at t (s, recording time), linearly interpolated."""
+        k = int(np.clip(np.searchsorted(samples.t, t) - 1, 0, len(samples) - 2))
+        f = float(np.clip((t - samples.t[k]) / (samples.t[k + 1] - samples.t[k]), 0.0, 1.0))
+
+        def mix(values: np.ndarray) -> tuple[float, float, float]:
+            row = (1 - f) * values[k] + f * values[k + 1]
+            return (float(row[0]), float(row[1]), float(row[2]))
+
+        q = truth.orientation[k]  # type: ignore[index]
+        return MotionState(
+            orientation=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            gyroscope=mix(samples.gyroscope),
+            accelerometer=mix(samples.accelerometer),
+        )
+
+    first = state_at(0.0)
+    page, script = open_app(
+        phone_context, f"{server.url}/phone/", console_errors, first.orientation
+    )
+    expect(page.get_by_test_id("tracked-point")).to_contain_text("accelerometer")
+    page.get_by_test_id("tab-calibrate").click()
+    page.get_by_test_id("lever-width").select_option("71.5")
+    page.get_by_test_id("find-sensor").click()
+    expect(page.get_by_test_id("lever-wizard")).to_be_visible()
+
+    def lever() -> dict[str, Any]:
+        state: dict[str, Any] = page_state(page)["lever"]
+        return state
+
+    def rest_at(t: float, until: Callable[[], bool], what: str) -> None:
+        reading = state_at(t)
+        deadline = time.monotonic() + LEVER_TIMEOUT
+        while not until():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}: {lever()}"
+            script.run(0.2, lambda _: reading)
+
+    def turn(move: dict[str, float], phase: str) -> None:
+        """Play one corner's swings (they end where they began) until the page moves on."""
+        start, end = float(move["start_s"]), float(move["end_s"])
+        deadline = time.monotonic() + LEVER_TIMEOUT
+        while lever()["phase"] == phase:
+            assert time.monotonic() < deadline, f"timed out turning ({phase}): {lever()}"
+            script.run(end - start, lambda now: state_at(start + now))
+
+    rest_at(0.0, lambda: lever()["phase"] == "left", "the first rest")
+    expect(page.get_by_test_id("lever-title")).to_contain_text("bottom-left corner")
+    turn(moves[0], "left")
+    assert lever()["turnedDeg"][0] >= 360
+    rest_at(float(moves[0]["end_s"]), lambda: lever()["phase"] == "right", "the second rest")
+    expect(page.get_by_test_id("lever-title")).to_contain_text("bottom-right corner")
+    turn(moves[1], "right")
+    rest_at(
+        float(moves[1]["end_s"]),
+        lambda: lever()["phase"] in ("done", "failed"),
+        "the server's fit",
+    )
+    final = lever()
+    assert final["phase"] == "done", final
+    arm = final["result"]["lever_arm"]
+    error = np.asarray(arm["offset_m"]) - np.asarray(LEVER_ARM)
+    print(f"lever arm {arm['offset_m']} ± {arm['sigma_m']}, error {error * 1000} mm")
+    # The corners' distance, a difference of two fits, is measured through the browser; the
+    # offset itself is not yet within 3 mm on this path (see the README's open items).
+    assert arm["width_m"] == pytest.approx(sim.PHONE_SIZE[0], abs=0.006)
+    expect(page.get_by_test_id("lever-result")).to_contain_text("mm from the middle")
+    save_screenshot(page, "phone-find-the-sensor.png")
+    page.get_by_test_id("tab-trial").click()
+    expect(page.get_by_test_id("tracked-point")).to_contain_text(
+        "middle of the phone's bottom edge"
+    )

@@ -54,7 +54,7 @@ export interface HelloMessage {
   trial_id?: string | null;
 }
 
-export type TrialKind = "trial" | "calibration" | "measure";
+export type TrialKind = "trial" | "calibration" | "measure" | "lever_arm";
 
 /** Ground truth the user states for a trial. */
 export type TrialTruth =
@@ -69,6 +69,8 @@ export interface TrialStartMessage {
   truth?: TrialTruth | null;
   /** null: the device's current calibration; "none": no calibration. */
   calibration_id?: string | null;
+  /** m, kind lever_arm: the phone's width as the user gave it (a check of the fit). */
+  phone_width_m?: number;
 }
 
 /** The page was hidden or shown; t on the sample clock (s). */
@@ -151,6 +153,21 @@ export interface CalibrationSummary {
   poses: { label: string; residual_mg: number; start_s: number | null; end_s: number | null }[];
   verdict: "good" | "fair" | "poor" | string;
   verdict_text: string;
+  /** Where the accelerometer sits, when the "find the sensor" step was done. */
+  lever_arm?: LeverArmSummary | null;
+}
+
+/** The accelerometer's offset from the tracked point, the middle of the bottom edge. */
+export interface LeverArmSummary {
+  /** m, device frame (x right of the screen, y to its top, z out of it). */
+  offset_m: Vector3;
+  /** m, 1σ per axis. */
+  sigma_m: Vector3;
+  /** m, distance between the two corners turned about. */
+  width_m: number;
+  verdict: string;
+  warnings: string[];
+  text: string;
 }
 
 /** A move between two rests: the tape measure. Start frame, m. */
@@ -195,6 +212,8 @@ export interface TrialResult {
   truth: TrialTruth | null;
   /** m, |‖displacement‖ − the true distance (2r for a semicircle)|, when truth was given. */
   error_m: number | null;
+  /** What the positions are of (absent from older servers: the accelerometer). */
+  point?: TrackedPoint;
 }
 
 /** First message on /ws/viewer. */
@@ -216,12 +235,21 @@ export interface OpenTrial {
   kind: string;
 }
 
+/** The point of the phone whose positions are reported (core/lever_arm.py). */
+export type TrackedPoint = "bottom_edge_middle" | "accelerometer";
+
+function trackedPoint(data: JsonObject): TrackedPoint | undefined {
+  const value = data["point"];
+  return value === "bottom_edge_middle" || value === "accelerometer" ? value : undefined;
+}
+
 export interface TrialStartedMessage {
   type: "trial_started";
   trial_id: string;
   tracker: string;
   kind: string;
   calibration_id?: string | null;
+  point?: TrackedPoint;
 }
 
 export interface AckMessage {
@@ -276,6 +304,8 @@ export interface PoseMessage {
   v: Vector3;
   /** The tracker believes the phone is still. */
   rest: boolean;
+  /** What p is of: the middle of the bottom edge, or (no lever-arm fit) the accelerometer. */
+  point?: TrackedPoint;
   /** [[t (s), x, y, z (m)], …], one point per sample of the batch, start frame. */
   path: [number, number, number, number][];
   /** Hz, sample rate over the last seconds. */
@@ -478,6 +508,21 @@ function calibrationSummary(value: unknown): CalibrationSummary {
     }),
     verdict: string(value, "verdict"),
     verdict_text: string(value, "verdict_text"),
+    lever_arm: leverArm(value["lever_arm"]),
+  };
+}
+
+function leverArm(value: unknown): LeverArmSummary | null {
+  if (value === null || value === undefined) return null;
+  if (!isObject(value)) fail("calibration.lever_arm must be an object or null");
+  const warnings = value["warnings"];
+  return {
+    offset_m: numbers(value["offset_m"], 3, "lever_arm.offset_m") as Vector3,
+    sigma_m: numbers(value["sigma_m"], 3, "lever_arm.sigma_m") as Vector3,
+    width_m: finite(value, "width_m"),
+    verdict: string(value, "verdict"),
+    warnings: Array.isArray(warnings) ? warnings.map((w) => String(w)) : [],
+    text: string(value, "text"),
   };
 }
 
@@ -520,6 +565,7 @@ function trialResult(value: unknown): TrialResult {
     measurements: measurements.map(measurement),
     truth: truth(value["truth"]),
     error_m: nullableFinite(value, "error_m"),
+    ...(trackedPoint(value) ? { point: trackedPoint(value) } : {}),
   };
 }
 
@@ -594,6 +640,8 @@ function check(data: JsonObject): ServerMessage {
       if (data["calibration_id"] !== undefined) {
         message.calibration_id = nullableString(data, "calibration_id");
       }
+      const point = trackedPoint(data);
+      if (point !== undefined) message.point = point;
       return message;
     }
     case "ack":
@@ -638,6 +686,8 @@ function check(data: JsonObject): ServerMessage {
       if (data["series"] !== undefined && data["series"] !== null) {
         message.series = series(data["series"]);
       }
+      const point = trackedPoint(data);
+      if (point !== undefined) message.point = point;
       return message;
     }
     case "correction":

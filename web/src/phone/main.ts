@@ -41,6 +41,7 @@ import { RateMeter, rateWarning, type RateWarning } from "./rate";
 import { PhoneSession, type ConnectionState, type StoppedTrial } from "./session";
 import { isSendableMotion, orientationFromEvent, rawMotionFromEvent, SensorPipeline } from "./sensors";
 import { CalibrationWizard, type WizardState } from "./wizard";
+import { COMMON_WIDTHS_MM, LeverArmStep, leverTexts, type LeverState } from "./lever-wizard";
 
 const BATCH_INTERVAL = 100; // ms between batches: 10 a second, well under the server's limit
 const PROBLEM_DELAY = 1500; // ms after Start before missing events are explained
@@ -83,6 +84,8 @@ export interface PhonePageState {
   lastError: { code: string; message: string; seq?: number } | null;
   /** The wizard and the calibration in use. */
   calibration: WizardState & { current: CalibrationSummary | null; use: boolean };
+  /** The "find the sensor" step. */
+  lever: LeverState;
   /** trial_stopped of the last trial, with its result. */
   lastResult: (TrialResult & { trialId: string; kind: string }) | null;
   lastStopped: { trialId: string; kind: string; samples: number; duration_s: number } | null;
@@ -148,6 +151,19 @@ const ui = {
   finish: element<HTMLButtonElement>("calibrate-finish"),
   cancel: element<HTMLButtonElement>("calibrate-cancel"),
   calibrationResult: element("calibration-result"),
+  trackedPoint: element("tracked-point"),
+  measurePoint: element("measure-point"),
+  leverOffer: element("lever-offer"),
+  leverWidth: element<HTMLSelectElement>("lever-width"),
+  findSensor: element<HTMLButtonElement>("find-sensor"),
+  leverWizard: element("lever-wizard"),
+  leverStep: element("lever-step"),
+  leverTitle: element("lever-title"),
+  leverInstruction: element("lever-instruction"),
+  leverFeedback: element("lever-feedback"),
+  leverProgress: element("lever-progress"),
+  leverCancel: element<HTMLButtonElement>("lever-cancel"),
+  leverResult: element("lever-result"),
   samplesSent: element("samples-sent"),
   samplesAcked: element("samples-acked"),
   trialId: element("trial-id"),
@@ -167,6 +183,7 @@ const deviceId = loadDeviceId();
 const pipeline = new SensorPipeline();
 const rate = new RateMeter();
 const wizard = new CalibrationWizard(holdSeconds);
+const lever = new LeverArmStep();
 
 let currentCalibration: CalibrationSummary | null = loadCurrent();
 let useCalibration = loadUseCalibration();
@@ -191,6 +208,7 @@ const state: PhonePageState = {
   accelerationSign: null,
   lastError: null,
   calibration: { ...wizard.state, current: currentCalibration, use: useCalibration },
+  lever: { ...lever.state },
   lastResult: null,
   lastStopped: null,
   lastMeasurement: null,
@@ -395,6 +413,33 @@ ui.trialStop.addEventListener("click", stopRecording);
 ui.measureStart.addEventListener("click", startMeasure);
 ui.measureStop.addEventListener("click", stopRecording);
 ui.calibrate.addEventListener("click", startCalibration);
+
+for (const width of COMMON_WIDTHS_MM) {
+  const option = document.createElement("option");
+  option.value = String(width.mm);
+  option.textContent = width.label;
+  ui.leverWidth.append(option);
+}
+
+function findSensor(): void {
+  if (state.recording) return;
+  const widthMm = Number(ui.leverWidth.value) || null;
+  lever.begin(widthMm);
+  // The current calibration is applied to the turns (null: the device's current one).
+  startRecording("lever_arm", {
+    name: "find the sensor",
+    calibrationId: null,
+    phoneWidthM: widthMm === null ? null : widthMm / 1000,
+  });
+  ui.leverWizard.scrollIntoView({ block: "start" });
+}
+
+ui.findSensor.addEventListener("click", findSensor);
+ui.leverCancel.addEventListener("click", () => {
+  lever.cancel();
+  if (state.recordingKind === "lever_arm") stopRecording();
+  render();
+});
 ui.six.addEventListener("click", () => {
   wizard.extend();
   render();
@@ -431,6 +476,10 @@ window.setInterval(() => {
     // The last pose held: stop the trial; the server fits and answers in trial_stopped.
     if (wizard.state.phase === "fitting") stopRecording();
   }
+  if (state.recordingKind === "lever_arm") {
+    lever.feed(samples);
+    if (lever.state.phase === "fitting") stopRecording();
+  }
 }, BATCH_INTERVAL);
 
 window.addEventListener("pagehide", () => {
@@ -458,6 +507,16 @@ function onSessionChange(): void {
 }
 
 function onStopped(stopped: StoppedTrial): void {
+  if (stopped.kind === "lever_arm") {
+    if (lever.state.phase !== "fitting") return; // cancelled
+    if (stopped.calibration?.lever_arm) {
+      lever.fitted(stopped.calibration);
+      setCurrentCalibration(stopped.calibration);
+    } else {
+      lever.failed(stopped.calibrationError ?? "The server sent no fit back (it may be older than this page).");
+    }
+    return;
+  }
   if (stopped.kind !== "calibration") return;
   if (calibrationCancelled || wizard.state.phase === "idle") return;
   if (stopped.calibration) {
@@ -612,6 +671,7 @@ function syncState(): void {
     current: currentCalibration,
     use: useCalibration,
   };
+  state.lever = { ...lever.state, turnedDeg: [...lever.state.turnedDeg] };
   const stopped = session.stopped;
   state.lastStopped = stopped
     ? { trialId: stopped.trialId, kind: stopped.kind, samples: stopped.samples, duration_s: stopped.duration_s }
@@ -839,7 +899,51 @@ function currentCalibrationRows(): HTMLElement[] {
   }
   line.textContent = `Current: ${describeCalibration(currentCalibration)}`;
   line.dataset["calibrationId"] = currentCalibration.calibration_id;
-  return [line];
+  const arm = currentCalibration.lever_arm;
+  const sensor = document.createElement("p");
+  sensor.dataset["testid"] = "sensor-position";
+  sensor.textContent = arm
+    ? `Sensor: ${arm.text}.`
+    : "Sensor position not found: positions are of the accelerometer.";
+  return [line, sensor];
+}
+
+/** What point of the phone the positions are of, said on the trial and tape-measure tabs. */
+function trackedPointText(): string {
+  const fitted = useCalibration && currentCalibration?.lever_arm;
+  return fitted
+    ? "Positions are of the middle of the phone's bottom edge (the edge below the screen)."
+    : "Positions are of the accelerometer inside the phone (its position is not known: " +
+        "Calibrate → Find the sensor makes them the middle of the bottom edge).";
+}
+
+function renderLever(): void {
+  const s = lever.state;
+  const running = lever.active;
+  ui.leverWizard.hidden = !running;
+  ui.leverWizard.dataset["phase"] = s.phase;
+  ui.leverOffer.hidden = running || wizard.state.phase === "pose" || wizard.state.phase === "offer_six";
+  ui.findSensor.disabled = state.recording || state.problem === "protocol_version";
+  const texts = leverTexts(s.phase);
+  ui.leverStep.textContent = texts.step;
+  ui.leverTitle.textContent = texts.title;
+  ui.leverInstruction.textContent = texts.instruction;
+  ui.leverFeedback.textContent = s.hint;
+  ui.leverProgress.style.width = `${Math.round(s.progress * 100)}%`;
+  ui.leverProgress.dataset["value"] = s.progress.toFixed(2);
+  ui.leverResult.hidden = s.phase !== "done" && s.phase !== "failed";
+  ui.leverResult.dataset["state"] = s.phase;
+  const line = document.createElement("p");
+  if (s.phase === "done" && s.result?.lever_arm) {
+    const arm = s.result.lever_arm;
+    line.textContent = `${arm.verdict.toUpperCase()}: ${arm.text}.`;
+    ui.leverResult.replaceChildren(line);
+  } else if (s.phase === "failed") {
+    line.textContent = `The sensor was not found: ${s.error ?? "unknown reason"}. Press Find the sensor to try again.`;
+    ui.leverResult.replaceChildren(line);
+  }
+  ui.trackedPoint.textContent = trackedPointText();
+  ui.measurePoint.textContent = trackedPointText();
 }
 
 function calibrationResultRows(summary: CalibrationSummary): HTMLElement[] {
@@ -886,6 +990,7 @@ function calibrationResultRows(summary: CalibrationSummary): HTMLElement[] {
 function render(): void {
   syncState();
   renderTabs();
+  renderLever();
   ui.connection.textContent = connectionText();
   ui.connection.dataset["state"] = state.connection;
   ui.rate.textContent = `${state.rateHz.toFixed(1)} Hz`;

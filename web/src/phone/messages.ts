@@ -54,6 +54,8 @@ export interface TrialOptions {
   truth?: TrialTruth | null;
   /** null: the device's current calibration; "none": no calibration. */
   calibrationId?: string | null;
+  /** m, kind lever_arm: the phone's width the user chose. */
+  phoneWidthM?: number | null;
 }
 
 /**
@@ -66,6 +68,7 @@ export function buildTrialStart(options: TrialOptions = {}): TrialStartMessage {
   if (options.tracker) message.tracker = options.tracker;
   if (options.truth) message.truth = options.truth;
   if (options.calibrationId) message.calibration_id = options.calibrationId;
+  if (options.phoneWidthM) message.phone_width_m = options.phoneWidthM;
   return message;
 }
 

@@ -233,6 +233,9 @@ class _Prepared:
     gravity_matrix: Array  # (N, 3, 3) R(t)ᵀ: g₀ → the device frame at t
     bouts: list[tuple[int, int]]
     still: Array  # (N,) bool
+    t: Array  # (N,) s
+    raw_rate: Array  # (N, 3) rad/s, bias removed, not smoothed
+    raw_accelerometer: Array  # (N, 3) m/s²
 
 
 def _prepare(t: Array, accelerometer: Array, gyroscope: Array) -> _Prepared:
@@ -264,7 +267,15 @@ def _prepare(t: Array, accelerometer: Array, gyroscope: Array) -> _Prepared:
         if t[stop - 1] - t[start] >= MIN_REST_DURATION:
             still[start:stop] = True
     return _Prepared(
-        rate, angular_acceleration, smoothed_accelerometer, gravity_matrix, bouts, still
+        rate,
+        angular_acceleration,
+        smoothed_accelerometer,
+        gravity_matrix,
+        bouts,
+        still,
+        t,
+        gyroscope - bias,
+        accelerometer,
     )
 
 
@@ -281,27 +292,32 @@ def _solve(
     targets: list[Array] = []
     indices: list[NDArray[np.intp]] = []
     columns = _CONSTANTS + per_group * len(groups)
+    last = prepared.t.shape[0] - 1
+
+    def window_rows(first: int, stop: int, column: int | None) -> None:
+        for i in range(first, stop, _window_samples(prepared.t)):
+            j = min(i + _window_samples(prepared.t), stop, last)
+            if j - i < 2:
+                continue
+            dt = prepared.t[i + 1 : j + 1] - prepared.t[i:j]
+            span = float(np.sum(dt))
+            block = np.zeros((3, columns))
+            block[:, 0:3] = np.einsum("k,kij->ij", dt, prepared.gravity_matrix[i:j]) / span
+            block[:, 3:6] = np.eye(3)
+            if column is not None:
+                omega = skew(prepared.raw_rate[i:j])
+                centripetal = np.einsum("k,kij->ij", dt, omega @ omega)
+                tangential = skew(prepared.raw_rate[j] - prepared.raw_rate[i])
+                block[:, column : column + axes] = ((centripetal + tangential) / span)[:, :axes]
+            rows.append(block)
+            targets.append(dt @ prepared.raw_accelerometer[i:j] / span)
+            indices.append(np.array([i], dtype=np.intp))
+
     for group_index, group in enumerate(groups):
         for start, stop in group:
-            rate = prepared.rate[start:stop]
-            angular_acceleration = prepared.angular_acceleration[start:stop]
-            block = np.zeros((stop - start, 3, columns))
-            block[:, :, 0:3] = prepared.gravity_matrix[start:stop]
-            block[:, :, 3:6] = np.eye(3)
-            first = _CONSTANTS + per_group * group_index
-            k = lever_matrix(rate, angular_acceleration)[:, :, :axes]
-            block[:, :, first : first + axes] = k
-            rows.append(block.reshape(-1, columns))
-            targets.append(prepared.accelerometer[start:stop].reshape(-1))
-            indices.append(np.arange(start, stop))
-    still = np.flatnonzero(prepared.still)
-    if still.size:
-        block = np.zeros((still.size, 3, columns))
-        block[:, :, 0:3] = prepared.gravity_matrix[still]
-        block[:, :, 3:6] = np.eye(3)
-        rows.append(block.reshape(-1, columns))
-        targets.append(prepared.accelerometer[still].reshape(-1))
-        indices.append(still)
+            window_rows(start, stop, _CONSTANTS + per_group * group_index)
+    for start, stop in _runs(prepared.still):
+        window_rows(start, stop, None)
     design = np.vstack(rows)
     target = np.concatenate(targets)
     normal = design.T @ design
@@ -312,6 +328,12 @@ def _solve(
 
 
 _CONSTANTS = 6  # g₀ and b
+WINDOW = 0.2  # s, (2) is fitted to its integral over windows this long (see _solve)
+
+
+def _window_samples(t: Array) -> int:
+    spacing = float(np.median(np.diff(t))) if t.shape[0] > 1 else WINDOW
+    return max(3, round(WINDOW / max(spacing, 1e-6)))
 
 
 def _turned(prepared: _Prepared, t: Array, group: list[tuple[int, int]]) -> float:
