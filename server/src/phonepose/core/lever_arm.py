@@ -18,11 +18,13 @@ the pivot's own acceleration is zero, so with ``r_p`` the sensor's offset from t
 
 with ``R(t)`` the rotation since the first sample (integrated gyroscope, bias from the rests)
 and ``g₀`` the specific force of gravity in the device frame at the first sample. (2) is linear
-in ``g₀`` and ``r_p``: one least-squares fit over every turning bout (one r_p per corner) and
-the rests (g₀ only). ω and α come from a local quadratic fit of the gyroscope over a short
-window (its value and slope), and the accelerometer is smoothed by the same fit so both sides
-see the same band. Turned about z only, r_p's z is not observable: it is taken as 0 (the
-sensor at half the thickness, a few mm at most from it) and its 1σ is that prior's.
+in ``g₀``, a constant offset ``b`` and ``r_p``: one least-squares fit over every turning bout
+(one r_p per corner) and the rests (g₀ and b only). Each row is (2) integrated over a
+:data:`WINDOW` of samples, so α is never differentiated: ∫α dt is the change of ω over the
+window (differentiated rates carry the timestamps' jitter into the regressor and bias r toward
+0). The gyroscope's bias is the mean over the rests. Turned about z only, r_p's z is not
+observable: it is taken as 0 (the sensor at half the thickness, a few mm at most from it) and
+its 1σ is that prior's.
 
 The two corners lie on the bottom edge at ∓w/2 from the reference point, so
 ``r = (r_left + r_right) / 2`` needs no phone size, and ``r_left,x − r_right,x`` measures the
