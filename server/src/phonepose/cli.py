@@ -404,6 +404,10 @@ def _bench(args: argparse.Namespace) -> int:
         from phonepose import loadbench
 
         return loadbench.main(args)
+    if args.what == "lever-arm":
+        from phonepose import bench_lever_arm
+
+        return bench_lever_arm.main(args)
     from phonepose import bench
 
     return bench.main(args)
@@ -476,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--json", action="store_true", help="print JSON (the only output)")
 
     bench = sub.add_parser("bench", help="accuracy and speed benchmarks")
-    bench.add_argument("what", choices=["accuracy", "speed", "load"])
+    bench.add_argument("what", choices=["accuracy", "speed", "load", "lever-arm"])
     bench.add_argument("--quick", action="store_true", help="fewer seeds: under a minute")
     bench.add_argument("--seeds", type=int, default=None, help="Monte-Carlo seeds per case")
     bench.add_argument(
