@@ -530,7 +530,8 @@ class StrapdownTracker(Tracker):
         norms = np.linalg.norm(twist, axis=1)
         twist[norms == 0.0] = quat.IDENTITY
         twist = twist / np.maximum(norms, 1e-12)[:, None]
-        self._orientation_final[:] = quat.normalize(quat.multiply(twist, offline))
+        # The first pose fixes the start frame (live, from the pose sent at once): it stays.
+        self._orientation_final[1:] = quat.normalize(quat.multiply(twist, offline))[1:]
 
     def _candidates(self) -> list[tuple[int, int]]:
         """The candidate rests (computed once per block of samples)."""
