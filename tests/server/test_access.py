@@ -60,8 +60,8 @@ def test_trial_data_needs_the_key_or_a_pairing(client: TestClient) -> None:
     with client.websocket_connect("/ws/viewer") as viewer:
         welcome = viewer.receive_json()
     token, code = welcome["viewer_token"], welcome["pair_code"]
-    mine, _ = _record(client, "paired-phone", code)
-    other, _ = _record(client, "other-phone", None)
+    mine, mine_token = _record(client, "paired-phone", code)
+    other, other_token = _record(client, "other-phone", None)
 
     assert client.get("/api/trials").status_code == 403
     assert client.get(f"/api/trials/{mine}/trial.csv").status_code == 403
@@ -79,8 +79,12 @@ def test_trial_data_needs_the_key_or_a_pairing(client: TestClient) -> None:
         client.websocket_connect("/ws/phone") as paired_phone,
         client.websocket_connect("/ws/phone") as other_phone,
     ):
-        for ws, device in ((paired_phone, "paired-phone"), (other_phone, "other-phone")):
-            ws.send_json({"type": "hello", "protocol": 1, "device_id": device})
+        for ws, device, device_token in (
+            (paired_phone, "paired-phone", mine_token),
+            (other_phone, "other-phone", other_token),
+        ):
+            hello = {"type": "hello", "protocol": 1, "device_id": device}
+            ws.send_json({**hello, "device_token": device_token})
             _until(ws, "welcome")
         phones = client.get(f"/api/phones?token={token}").json()["phones"]
         assert [p["phone_id"] for p in phones] == ["paired-phone"]

@@ -112,6 +112,7 @@ def _server(root: Path, log_name: str) -> Iterator[tuple[subprocess.Popen[bytes]
 class PhoneRecord:
     device_id: str
     trial_id: str | None = None
+    device_token: str | None = None  # from the welcome: the resume after the restart shows it
     sent: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
     acked: set[int] = field(default_factory=set)
     errors: list[dict[str, Any]] = field(default_factory=list)
@@ -135,6 +136,8 @@ async def _phone(url: str, record: PhoneRecord, number: int, started: asyncio.Ev
         await ws.send(json.dumps({"type": "trial_start", "name": record.device_id}))
         async for text in ws:
             message = json.loads(text)
+            if message["type"] == "welcome":
+                record.device_token = message["device_token"]
             if message["type"] == "trial_started":
                 record.trial_id = message["trial_id"]
                 break
@@ -195,6 +198,7 @@ async def _resume(url: str, record: PhoneRecord, *, stored_batches: int) -> Any:
             "type": "hello",
             "protocol": 1,
             "device_id": record.device_id,
+            "device_token": record.device_token,
             "trial_id": record.trial_id,
         }
         await ws.send(json.dumps(hello))

@@ -37,7 +37,11 @@ DAMAGES = (
     "bad_json",
     "not_object",
     "hello_wrong_version",
+    "hello_without_token",  # this phone's own device id, as another client would say it
+    "hello_wrong_token",
 )
+# Device tokens the welcomes gave (the client is the module's: a device says hello many times).
+TOKENS: dict[str, str] = {}
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +90,26 @@ def _message(damage: str, seq: int, t: float, draw: Any) -> tuple[str, bool]:
         return json.dumps(samples), False
     elif damage == "hello_wrong_version":
         return json.dumps({"type": "hello", "protocol": 2, "device_id": "fuzz-phone"}), False
+    elif damage in ("hello_without_token", "hello_wrong_token"):
+        hello: dict[str, Any] = {"type": "hello", "protocol": 1, "device_id": "fuzz-phone"}
+        if draw(st.booleans()):
+            hello["trial_id"] = draw(st.from_regex(r"\A[A-Za-z0-9_-]{1,64}\Z"))
+        if damage == "hello_wrong_token":
+            token = draw(st.from_regex(r"\A[A-Za-z0-9_-]{1,128}\Z"))
+            hello["device_token"] = token if token != TOKENS.get("fuzz-phone") else token + "x"
+        return json.dumps(hello), False
     return json.dumps(batch, allow_nan=True), False
+
+
+def _hello(ws: Any, device_id: str) -> None:
+    """hello with the device's token, once a welcome gave one; the welcome is checked."""
+    hello = {"type": "hello", "protocol": 1, "device_id": device_id}
+    if device_id in TOKENS:
+        hello["device_token"] = TOKENS[device_id]
+    ws.send_json(hello)
+    welcome = _drain_to_pong_after(ws, 0)[0]
+    assert welcome["type"] == "welcome", welcome
+    TOKENS[device_id] = welcome["device_token"]
 
 
 def _drain_to_pong(ws: Any, ping_id: int) -> list[dict[str, Any]]:
@@ -120,8 +143,7 @@ def test_damaged_messages_never_reach_the_archive(
     trial_id = ""
     try:
         with client.websocket_connect("/ws/phone") as ws:
-            ws.send_json({"type": "hello", "protocol": 1, "device_id": "fuzz-phone"})
-            assert _drain_to_pong_after(ws, 0)[0]["type"] == "welcome"
+            _hello(ws, "fuzz-phone")
             ws.send_json({"type": "trial_start", "name": "fuzz"})
             trial_id = next(
                 m["trial_id"] for m in _drain_to_pong_after(ws, 1) if m["type"] == "trial_started"
@@ -139,16 +161,18 @@ def test_damaged_messages_never_reach_the_archive(
                 else:
                     assert not acks or damage == "seq_repeat", answers
                     assert errors or damage == "seq_repeat", answers
+                    if damage.startswith("hello_") and damage != "hello_wrong_version":
+                        assert [e["code"] for e in errors] == ["bad_device_token"], answers
             ws.send_json({"type": "trial_stop"})
             _drain_to_pong_after(ws, 999)
     except WebSocketDisconnect as closed:
-        assert closed.code in (4002, 4008), closed.code  # protocol version, too many errors
+        # protocol version, five refused tokens, too many errors
+        assert closed.code in (4002, 4003, 4008), closed.code
     if trial_id:
         _check_archive(archive, trial_id, acked)
     # The server goes on serving another phone.
     with client.websocket_connect("/ws/phone") as other:
-        other.send_json({"type": "hello", "protocol": 1, "device_id": "other-phone"})
-        assert _drain_to_pong_after(other, 5)[0]["type"] == "welcome"
+        _hello(other, "other-phone")
 
 
 def _drain_to_pong_after(ws: Any, ping_id: int) -> list[dict[str, Any]]:

@@ -18,6 +18,7 @@ from phonepose.protocol import ProtocolError
 
 IDENTIFIER = st.from_regex(r"\A[A-Za-z0-9_-]{1,64}\Z")
 PAIR_CODE = st.from_regex(r"\A[A-HJ-NP-Z2-9]{6}\Z")
+DEVICE_TOKEN = st.from_regex(r"\A[A-Za-z0-9_-]{1,128}\Z")
 TEXT = st.text(max_size=40)
 
 
@@ -70,7 +71,11 @@ def hellos(draw: st.DrawFn) -> dict[str, Any]:
     if draw(st.booleans()):
         message["pair"] = draw(st.none() | PAIR_CODE)
     if draw(st.booleans()):
+        message["device_token"] = draw(st.none() | DEVICE_TOKEN)
+    if draw(st.booleans()):
         message["trial_id"] = draw(st.none() | IDENTIFIER)
+        if message["trial_id"] is not None and message.get("device_token") is None:
+            message["device_token"] = draw(DEVICE_TOKEN)  # resuming needs one
     return message
 
 
@@ -358,6 +363,27 @@ def test_another_protocol_version_is_refused_as_protocol_version(
 ) -> None:
     error = _error({**hello, "protocol": version})
     assert error.code == "protocol_version" and "reload the phone page" in error.message
+
+
+@profile(0.5)
+@given(hellos().filter(lambda h: h.get("trial_id") is not None))
+def test_resuming_without_a_device_token_is_refused_as_bad_device_token(
+    hello: dict[str, Any],
+) -> None:
+    for without in (
+        {k: v for k, v in hello.items() if k != "device_token"},
+        {**hello, "device_token": None},
+    ):
+        assert _error(without).code == "bad_device_token"
+
+
+@profile(0.5)
+@given(hellos(), st.one_of(st.just(""), JSON.filter(lambda v: not isinstance(v, str | None))))
+def test_a_device_token_that_is_not_a_token_is_refused_as_invalid(
+    hello: dict[str, Any], token: Any
+) -> None:
+    error = _error({**hello, "device_token": token})
+    assert error.code == "invalid" and "device_token" in error.message
 
 
 @profile(0.5)

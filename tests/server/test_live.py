@@ -69,9 +69,15 @@ def _receive_kinds(ws: WebSocketTestSession, *kinds: str) -> dict[str, dict[str,
     raise AssertionError(f"not all of {kinds}: {sorted(found)}")
 
 
+def _hello(ws: WebSocketTestSession, device_id: str, **fields: Any) -> dict[str, Any]:
+    """hello (with these fields) and its welcome."""
+    hello = {"type": "hello", "protocol": 1, "device_id": device_id, "user_agent": "test"}
+    ws.send_json({**hello, **fields})
+    return _receive_until(ws, "welcome")
+
+
 def _open_trial(ws: WebSocketTestSession, device_id: str = "phone-1") -> str:
-    ws.send_json({"type": "hello", "protocol": 1, "device_id": device_id, "user_agent": "test"})
-    welcome = _receive_until(ws, "welcome")
+    welcome = _hello(ws, device_id)
     assert welcome["phone_id"] == device_id and "seed" in welcome["trackers"]
     ws.send_json({"type": "trial_start", "name": "round trip"})
     started = _receive_until(ws, "trial_started")
@@ -149,12 +155,13 @@ def test_wrong_protocol_version_closes(client: TestClient) -> None:
 
 def test_reconnecting_phone_resumes_its_trial(client: TestClient, tmp_path: Path) -> None:
     with client.websocket_connect("/ws/phone") as phone:
-        trial_id = _open_trial(phone, "phone-2")
+        token = _hello(phone, "phone-2")["device_token"]
+        phone.send_json({"type": "trial_start"})
+        trial_id = _receive_until(phone, "trial_started")["trial_id"]
         phone.send_json(_batch(0, 0))
         _receive_until(phone, "ack")
     with client.websocket_connect("/ws/phone") as phone:
-        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-2"})
-        welcome = _receive_until(phone, "welcome")
+        welcome = _hello(phone, "phone-2", device_token=token)
         assert welcome["trial"] == {"trial_id": trial_id, "next_seq": 1, "kind": "trial"}
         phone.send_json(_batch(1, 3))
         assert _receive_until(phone, "ack")["samples"] == 6
@@ -438,8 +445,8 @@ def test_silent_phone_is_timed_out_and_its_trial_closed_later(tmp_path: Path) ->
 def test_calibration_trial_fits_stores_and_is_used(client: TestClient, tmp_path: Path) -> None:
     recording = simulate_calibration("six-face", seed=4)
     with client.websocket_connect("/ws/phone") as phone:
-        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-cal"})
-        assert _receive_until(phone, "welcome")["calibration"] is None
+        first = _hello(phone, "phone-cal")
+        assert first["calibration"] is None
         phone.send_json({"type": "trial_start", "kind": "calibration"})
         _receive_until(phone, "trial_started")
         for batch in _wire_batches(recording, size=60):
@@ -453,8 +460,7 @@ def test_calibration_trial_fits_stores_and_is_used(client: TestClient, tmp_path:
     assert calibration["bias"] == pytest.approx(truth["accelerometer_bias"], abs=0.02)
     assert len(calibration["poses"]) >= 6 and calibration["verdict"] in ("good", "fair")
     with client.websocket_connect("/ws/phone") as phone:
-        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-cal"})
-        welcome = _receive_until(phone, "welcome")
+        welcome = _hello(phone, "phone-cal", device_token=first["device_token"])
         assert welcome["calibration"]["calibration_id"] == calibration["calibration_id"]
         phone.send_json({"type": "trial_start"})
         started = _receive_until(phone, "trial_started")
@@ -492,16 +498,18 @@ def test_trial_resumes_after_a_server_restart(tmp_path: Path) -> None:
         https=False,
     )
     with TestClient(create_app(settings)) as first, first.websocket_connect("/ws/phone") as phone:
-        trial_id = _open_trial(phone, "phone-restart")
+        token = _hello(phone, "phone-restart")["device_token"]
+        phone.send_json({"type": "trial_start"})
+        trial_id = _receive_until(phone, "trial_started")["trial_id"]
         for batch in batches[:half]:
             phone.send_json(batch)
             _receive_until(phone, "ack")
     assert Archive(tmp_path / "recordings").meta(trial_id)["status"] == "interrupted"
     with TestClient(create_app(settings)) as second, second.websocket_connect("/ws/phone") as phone:
-        phone.send_json(
-            {"type": "hello", "protocol": 1, "device_id": "phone-restart", "trial_id": trial_id}
-        )
-        welcome = _receive_until(phone, "welcome")
+        # The restarted server knows the device from its archive, and its token (state_dir).
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "phone-restart"})
+        assert _receive_until(phone, "error")["code"] == "bad_device_token"
+        welcome = _hello(phone, "phone-restart", trial_id=trial_id, device_token=token)
         assert welcome["trial"] == {"trial_id": trial_id, "next_seq": half, "kind": "trial"}
         for batch in batches[half:]:
             phone.send_json(batch)
@@ -598,3 +606,153 @@ def test_each_commit_mode_acknowledges_what_it_stored(tmp_path: Path, mode: str)
         _receive_until(phone, "trial_stopped")
     stored = (tmp_path / "recordings" / trial_id / "samples.jsonl").read_text().splitlines()
     assert [json.loads(line)["seq"] for line in stored] == [0, 1, 2]
+
+
+# -- the device token: a phone's session and trial are its own -----------------------------------
+
+
+def test_a_take_over_without_the_token_is_refused_and_the_phone_goes_on(
+    client: TestClient, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The issue's scenario: a second client says hello with a streaming phone's device id and
+    trial id (both visible to others). It is refused; the phone's acks and poses go on."""
+    with client.websocket_connect("/ws/viewer") as viewer:
+        _receive_until(viewer, "viewer_welcome")
+        viewer.send_json({"type": "watch", "phone_ids": []})
+        with (
+            client.websocket_connect("/ws/phone") as phone,
+            client.websocket_connect("/ws/phone") as intruder,
+        ):
+            token = _hello(phone, "victim")["device_token"]
+            phone.send_json({"type": "trial_start"})
+            trial_id = _receive_until(phone, "trial_started")["trial_id"]
+            phone.send_json(_batch(0, 0))
+            assert _receive_until(phone, "ack")["seq"] == 0
+            wrong = "0" * len(token)
+            for attempt in (
+                {"trial_id": trial_id},  # the parser's refusal: resuming needs a token
+                {"trial_id": trial_id, "device_token": wrong},
+                {},  # a device the server knows
+                {"device_token": wrong},
+            ):
+                intruder.send_json(
+                    {"type": "hello", "protocol": 1, "device_id": "victim", **attempt}
+                )
+                error = intruder.receive_json()  # one line; no welcome, no trial
+                assert error["type"] == "error" and error["code"] == "bad_device_token", error
+            intruder.send_json(_batch(1, 3))  # the victim's next batch, from the intruder
+            assert _receive_until(intruder, "error")["code"] == "not_ready"
+            phone.send_json(_batch(1, 3))
+            answers = _receive_kinds(phone, "ack", "pose")
+            assert answers["ack"] == {"type": "ack", "seq": 1, "samples": 6}
+            assert answers["pose"]["trial_id"] == trial_id and answers["pose"]["seq"] == 1
+            seqs = [_receive_until(viewer, "pose")["seq"]]
+            while seqs[-1] != 1:
+                seqs.append(_receive_until(viewer, "pose")["seq"])
+            listed = client.get("/api/phones").json()["phones"]
+            assert [(p["phone_id"], p["connected"], p["trial_id"]) for p in listed] == [
+                ("victim", True, trial_id)
+            ]
+            assert listed[0]["user_agent"] == "test"  # not the intruder's hello's
+            phone.send_json({"type": "trial_stop"})
+            assert _receive_until(phone, "trial_stopped")["samples"] == 6
+    stored = Archive(tmp_path / "recordings").samples(trial_id)
+    assert [s["t"] for s in stored] == [
+        s["t"] for s in _batch(0, 0)["samples"] + _batch(1, 3)["samples"]
+    ]
+    # The token is the phone's alone: not in the REST answers, not in the log.
+    for path in ("/api/phones", "/api/trials", f"/api/trials/{trial_id}"):
+        assert token not in client.get(path).text
+    assert token not in caplog.text and "victim" in caplog.text
+
+
+def test_a_batch_for_another_phones_trial_is_never_stored(
+    client: TestClient, tmp_path: Path
+) -> None:
+    """A client with a token of its own names another phone's trial: not resumed, and its
+    batches go nowhere."""
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "owner")
+        phone.send_json(_batch(0, 0))
+        _receive_until(phone, "ack")
+        with client.websocket_connect("/ws/phone") as intruder:
+            own = _hello(intruder, "intruder")["device_token"]
+            welcome = _hello(intruder, "intruder", trial_id=trial_id, device_token=own)
+            assert welcome["trial"] is None
+            intruder.send_json(_batch(1, 3))
+            assert _receive_until(intruder, "error")["code"] == "not_ready"
+            # Its token is not the owner's.
+            intruder.send_json(
+                {"type": "hello", "protocol": 1, "device_id": "owner", "device_token": own}
+            )
+            assert _receive_until(intruder, "error")["code"] == "bad_device_token"
+            intruder.send_json(_batch(1, 3))
+            assert _receive_until(intruder, "error")["code"] == "not_ready"
+        phone.send_json({"type": "trial_stop"})
+        assert _receive_until(phone, "trial_stopped")["samples"] == 3
+    assert len(Archive(tmp_path / "recordings").samples(trial_id)) == 3
+    assert [t["phone_id"] for t in client.get("/api/trials").json()["trials"]] == ["owner"]
+
+
+def test_a_reload_with_the_token_resumes_and_replaces_the_old_connection(
+    client: TestClient, tmp_path: Path
+) -> None:
+    with client.websocket_connect("/ws/phone") as old:
+        token = _hello(old, "reloaded")["device_token"]
+        old.send_json({"type": "trial_start"})
+        trial_id = _receive_until(old, "trial_started")["trial_id"]
+        old.send_json(_batch(0, 0))
+        _receive_until(old, "ack")
+        with client.websocket_connect("/ws/phone") as new:  # the old page is not gone yet
+            welcome = _hello(new, "reloaded", trial_id=trial_id, device_token=token)
+            assert welcome["trial"] == {"trial_id": trial_id, "next_seq": 1, "kind": "trial"}
+            assert welcome["device_token"] == token
+            old.close()
+            new.send_json(_batch(1, 3))
+            assert _receive_kinds(new, "ack", "pose")["ack"] == {
+                "type": "ack",
+                "seq": 1,
+                "samples": 6,
+            }
+            new.send_json({"type": "ping", "id": 1})
+            _receive_until(new, "pong")  # the old connection's end is handled by now
+            listed = client.get("/api/phones").json()["phones"]
+            assert [(p["phone_id"], p["connected"]) for p in listed] == [("reloaded", True)]
+            new.send_json({"type": "trial_stop"})
+            assert _receive_until(new, "trial_stopped")["samples"] == 6
+    assert len(Archive(tmp_path / "recordings").samples(trial_id)) == 6
+
+
+def test_a_phone_that_lost_its_token_starts_as_a_new_device(tmp_path: Path) -> None:
+    """Its hello is refused; as a new device it gets a new token, and its old trial is closed
+    by the resume window as any abandoned trial."""
+    client = _client(tmp_path, limits=LiveLimits(resume_window_s=0.0))
+    with client.websocket_connect("/ws/phone") as phone:
+        trial_id = _open_trial(phone, "forgetful")
+        phone.send_json(_batch(0, 0))
+        _receive_until(phone, "ack")
+    with client.websocket_connect("/ws/phone") as phone:
+        phone.send_json({"type": "hello", "protocol": 1, "device_id": "forgetful"})
+        assert _receive_until(phone, "error")["code"] == "bad_device_token"
+        welcome = _hello(phone, "forgetful-2")
+        assert welcome["trial"] is None and welcome["device_token"]
+    hub: Hub = client.app.state.hub  # type: ignore[attr-defined]
+    reaper = threading.Thread(target=lambda: asyncio.run(hub.reap()))
+    reaper.start()
+    reaper.join(30)
+    meta = Archive(tmp_path / "recordings").meta(trial_id)
+    assert meta["status"] == "complete" and meta["samples"] == 3
+
+
+def test_five_refused_tokens_close_the_connection(client: TestClient) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        _hello(phone, "guarded")
+        with client.websocket_connect("/ws/phone") as guesser:
+            for k in range(5):
+                hello = {"type": "hello", "protocol": 1, "device_id": "guarded"}
+                guesser.send_json({**hello, "device_token": f"guess{k}"})
+                assert guesser.receive_json()["code"] == "bad_device_token"
+            close = guesser.receive()
+            assert close["type"] == "websocket.close" and close["code"] == 4003
+        phone.send_json({"type": "ping", "id": 3})
+        assert _receive_until(phone, "pong")["id"] == 3

@@ -370,12 +370,13 @@ def test_keys_and_tokens_are_redacted_from_access_logs() -> None:
         __file__,
         1,
         '%s - "%s %s HTTP/%s" %d',
-        ("127.0.0.1:5", "GET", f"/api/trials?key={KEY}&q=x&token=T9", "1.1", 200),
+        ("127.0.0.1:5", "GET", f"/api/trials?key={KEY}&q=x&token=T9&device_token=D7", "1.1", 200),
         None,
     )
     assert security.RedactSecrets().filter(record)
     message = record.getMessage()
-    assert KEY not in message and "T9" not in message and "q=x" in message
+    assert KEY not in message and "T9" not in message and "D7" not in message
+    assert "q=x" in message and "device_token=…" in message
 
 
 # -- TLS -----------------------------------------------------------------------------------

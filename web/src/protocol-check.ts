@@ -14,12 +14,15 @@ const MAX_TIME = 1e9; // s
 const UNIT_NORM_TOLERANCE = 0.01;
 const IDENTIFIER = /^[A-Za-z0-9_-]{1,64}$/;
 const PAIR_CODE = /^[A-HJ-NP-Z2-9]{6}$/;
+const DEVICE_TOKEN = /^[A-Za-z0-9_-]{1,128}$/;
 const MAX_TRUTH_LENGTH = 1000; // m
 const PHONE_TYPES = ["hello", "trial_start", "batch", "trial_stop", "ping", "visibility"];
 
 export type CheckResult = { ok: true } | { ok: false; code: ErrorCode; message: string };
 
 class Invalid extends Error {}
+/** A hello that resumes a trial without the device's token (the server: bad_device_token). */
+class DeviceTokenMissing extends Error {}
 
 type Json = Record<string, unknown>;
 
@@ -91,7 +94,16 @@ function truth(value: unknown): void {
 function check(data: Json): void {
   switch (data["type"]) {
     case "hello":
-      only(data, ["type", "protocol", "device_id", "user_agent", "label", "pair", "trial_id"]);
+      only(data, [
+        "type",
+        "protocol",
+        "device_id",
+        "user_agent",
+        "label",
+        "pair",
+        "trial_id",
+        "device_token",
+      ]);
       if (!isInteger(data["protocol"])) throw new Invalid("protocol: an integer");
       if (typeof data["device_id"] !== "string") throw new Invalid("device_id: required string");
       optionalString(data, "device_id", 64, IDENTIFIER);
@@ -99,6 +111,8 @@ function check(data: Json): void {
       optionalString(data, "label", 200);
       if (data["pair"] !== null) optionalString(data, "pair", 6, PAIR_CODE);
       if (data["trial_id"] !== null) optionalString(data, "trial_id", 64, IDENTIFIER);
+      if (data["device_token"] !== null) optionalString(data, "device_token", 128, DEVICE_TOKEN);
+      if (data["trial_id"] != null && data["device_token"] == null) throw new DeviceTokenMissing();
       return;
     case "trial_start": {
       only(data, ["type", "name", "kind", "tracker", "truth", "calibration_id"]);
@@ -174,6 +188,9 @@ export function checkPhoneMessage(text: string): CheckResult {
     return { ok: true };
   } catch (error) {
     if (error instanceof Invalid) return { ok: false, code: "invalid", message: error.message };
+    if (error instanceof DeviceTokenMissing) {
+      return { ok: false, code: "bad_device_token", message: "resuming a trial needs device_token" };
+    }
     throw error;
   }
 }

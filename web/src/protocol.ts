@@ -52,6 +52,11 @@ export interface HelloMessage {
   pair?: string | null;
   /** The trial this phone still holds open; the server resumes it when it can. */
   trial_id?: string | null;
+  /**
+   * The token welcome gave this device: required with trial_id, and by a server that knows the
+   * device (else error bad_device_token). Never shown or logged.
+   */
+  device_token?: string | null;
 }
 
 export type TrialKind = "trial" | "calibration" | "measure";
@@ -302,6 +307,7 @@ export type ErrorCode =
   | "unknown_tracker"
   | "unknown_calibration"
   | "unknown_pair_code"
+  | "bad_device_token"
   | "rate_limited"
   | "server_full"
   | "batch_too_large"

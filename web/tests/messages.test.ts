@@ -53,6 +53,18 @@ describe("builders match the good examples key for key and type for type", () =>
     expect(checkPhoneMessage(JSON.stringify(built))).toEqual({ ok: true });
   });
 
+  it("hello that resumes a trial carries the device token", () => {
+    const reference = example("hello_resume.json");
+    const built = buildHello({
+      deviceId: reference["device_id"] as string,
+      userAgent: "",
+      deviceToken: reference["device_token"] as string,
+      trialId: reference["trial_id"] as string,
+    });
+    expect({ ...built, user_agent: undefined }).toEqual({ ...reference, user_agent: undefined });
+    expect(() => buildHello({ deviceId: "abc", userAgent: "", trialId: "T1" })).toThrow();
+  });
+
   it("hello refuses a device id the server would refuse", () => {
     expect(() => buildHello({ deviceId: "../../etc", userAgent: "" })).toThrow();
   });

@@ -31,7 +31,7 @@ class FakeServer {
   }
   welcome(trial: { trial_id: string; next_seq: number; kind: string } | null): void {
     this.last.handlers.onOpen();
-    this.reply({ type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 0, trial });
+    this.reply({ type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 0, trial, device_token: TOKEN });
   }
   batches(): { seq: number; times: number[] }[] {
     return this.last.sent.flatMap((message) =>
@@ -39,6 +39,9 @@ class FakeServer {
     );
   }
 }
+
+/** The device token the fake server's welcome gives, kept by the page for the next one. */
+const TOKEN = "token-p1";
 
 let time = 100;
 function samples(count: number): Sample[] {
@@ -131,7 +134,7 @@ describe("a session restored from the backlog", () => {
 
     const found = await store.load();
     expect(found.snapshot).toMatchObject({ phase: "open", trialId: "T1", samplesSent: 15, samplesAcked: 6 });
-    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", userAgent: "t", transport: server.factory, persistence: store });
+    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", deviceToken: TOKEN, userAgent: "t", transport: server.factory, persistence: store });
     second.restore(found.snapshot!, found.batches);
     expect(second.backlogSamples).toBe(9);
     const hello = server.last.sent;
@@ -162,7 +165,7 @@ describe("a session restored from the backlog", () => {
     first.dispose();
 
     const found = await store.load();
-    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", userAgent: "t", transport: server.factory, persistence: store });
+    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", deviceToken: TOKEN, userAgent: "t", transport: server.factory, persistence: store });
     second.restore(found.snapshot!, found.batches);
     server.welcome(null);
     const start = server.last.sent.find((message) => message.type === "trial_start");
@@ -186,7 +189,7 @@ describe("a session restored from the backlog", () => {
     first.dispose();
     const found = await store.load();
     expect(found.snapshot).toMatchObject({ timeOriginMs: 1_000_000, lastT: 50 });
-    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", userAgent: "t", transport: server.factory, persistence: store });
+    const second = new PhoneSession({ url: "ws://x", deviceId: "dev-1", deviceToken: TOKEN, userAgent: "t", transport: server.factory, persistence: store });
     second.restore(found.snapshot!, found.batches);
     // A new page's clock starts near 0; shifted by the origins' difference it goes on from 50 s,
     // and anything not after the last stored sample is dropped rather than refused by the server.

@@ -1,5 +1,6 @@
 /** The phone session over a fake transport: order, acks, resends after reconnects and errors. */
 import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
+import type { DeviceIdentity } from "../src/phone/device-id";
 import { PhoneSession, type Transport, type TransportHandlers } from "../src/phone/session";
 import type { PhoneMessage, Sample } from "../src/protocol";
 import { checkPhoneMessage } from "../src/protocol-check";
@@ -37,6 +38,7 @@ class FakeServer {
     this.last.handlers.onOpen();
     this.reply({
       type: "welcome", protocol: 1, phone_id: "p1", trackers: ["seed"], tracker: "seed", server_time_ms: 0,
+      device_token: "token-p1",
       ...(trial === undefined ? {} : { trial }),
     });
   }
@@ -280,5 +282,63 @@ describe("PhoneSession", () => {
     expect(server.connections[0]?.open).toBe(false);
     vi.advanceTimersByTime(session.settings.maxReconnectDelay * 1.25);
     expect(server.connections.length).toBeGreaterThan(1);
+  });
+
+  it("names its device token in every hello after the first welcome, and reports it once", () => {
+    const identities: DeviceIdentity[] = [];
+    session = new PhoneSession({
+      url: "ws://x/ws/phone", deviceId: "dev-1", userAgent: "test", transport: server.factory,
+      onIdentity: (identity) => identities.push(identity),
+    });
+    session.start();
+    server.last.handlers.onOpen();
+    const first = server.last.sent[0];
+    expect(first?.type === "hello" && first.device_token).toBe(undefined); // a new device
+    server.reply({ type: "welcome", protocol: 1, phone_id: "dev-1", trackers: ["seed"], tracker: "seed", server_time_ms: 0, trial: null, device_token: "token-p1" });
+    server.reply({ type: "trial_started", trial_id: "T1", tracker: "seed", kind: "trial" });
+    session.addSamples(samples(2));
+    server.drop();
+    vi.advanceTimersByTime(1000);
+    server.welcome({ trial_id: "T1", next_seq: 0, kind: "trial" });
+    expect(server.last.sent[0]).toMatchObject({ type: "hello", device_id: "dev-1", device_token: "token-p1", trial_id: "T1" });
+    expect(identities).toEqual([{ deviceId: "dev-1", deviceToken: "token-p1" }]);
+  });
+
+  it("a restored trial without a token is not named in hello (the server would refuse it)", () => {
+    session.restore(
+      { phase: "open", trialId: "T1", nextSeq: 1, samplesSent: 2, samplesAcked: 0, options: {}, visibility: [], timeOriginMs: null, lastT: null },
+      [{ key: 0, seq: 0, samples: samples(2) }],
+    );
+    server.last.handlers.onOpen();
+    const hello = server.last.sent[0];
+    expect(hello?.type === "hello" && [hello.trial_id, hello.device_token]).toEqual([undefined, undefined]);
+  });
+
+  it("goes on as a new device when the server refuses its token; nothing pending is lost", () => {
+    const identities: DeviceIdentity[] = [];
+    session = new PhoneSession({
+      url: "ws://x/ws/phone", deviceId: "dev-1", deviceToken: "stale", userAgent: "test", transport: server.factory,
+      onIdentity: (identity) => identities.push(identity), makeDeviceId: () => "dev-2",
+    });
+    session.restore(
+      { phase: "open", trialId: "T1", nextSeq: 2, samplesSent: 4, samplesAcked: 0, options: {}, visibility: [], timeOriginMs: null, lastT: null },
+      [{ key: 0, seq: 0, samples: samples(2) }, { key: 1, seq: 1, samples: samples(2) }],
+    );
+    server.last.handlers.onOpen();
+    expect(server.last.sent[0]).toMatchObject({ type: "hello", device_id: "dev-1", device_token: "stale", trial_id: "T1" });
+    server.reply({ type: "error", code: "bad_device_token", message: "device dev-1 is known to this server" });
+    expect(identities).toEqual([{ deviceId: "dev-2", deviceToken: null }]);
+    expect(session.deviceId).toBe("dev-2");
+    const again = server.last.sent[1];
+    expect(again?.type === "hello" && [again.device_id, again.trial_id, again.device_token]).toEqual(["dev-2", undefined, undefined]);
+    // Refused again on this connection (it should not be): no loop of new devices.
+    server.reply({ type: "error", code: "bad_device_token", message: "again" });
+    expect(server.types()).toEqual(["hello", "hello"]);
+    server.reply({ type: "welcome", protocol: 1, phone_id: "dev-2", trackers: ["seed"], tracker: "seed", server_time_ms: 0, trial: null, device_token: "token-p2" });
+    expect(server.types()).toEqual(["hello", "hello", "trial_start"]);
+    server.reply({ type: "trial_started", trial_id: "T2", tracker: "seed", kind: "trial" });
+    expect(server.types().slice(2)).toEqual(["trial_start", "batch 0"]); // both batches as one
+    expect(session.backlogSamples).toBe(4);
+    expect(identities.at(-1)).toEqual({ deviceId: "dev-2", deviceToken: "token-p2" });
   });
 });

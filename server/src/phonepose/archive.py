@@ -874,6 +874,12 @@ class Archive:
             return found[0]
         return None
 
+    def knows_device(self, device_id: str) -> bool:
+        """Has this device a trial here, or a current calibration? (Its hello must then show
+        the device's token.)"""
+        _, trials = self.search(Query(device=device_id, limit=1))
+        return trials > 0 or device_id in self.current_calibrations()
+
     def reopen(self, trial_id: str) -> TrialWriter:
         """Continue an interrupted trial: its file checked (a torn tail cut off), status back
         to "recording"; the writer's ``next_seq`` and ``last_t`` say where the phone resumes."""

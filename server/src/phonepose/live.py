@@ -68,7 +68,11 @@ POSES_WAITING_LIMIT = 700  # poses (of ~6 points) kept for a slow viewer before 
 LATENCY_KEPT = 200_000  # batches whose arrival → broadcast time the hub keeps (a few minutes)
 EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer before old ones go
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
-MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
+# Wrong pair codes and refused device tokens on one connection before it is closed (4003).
+MAX_CREDENTIAL_FAILURES = 5
+# Devices welcomed since the server started that it remembers without a trial in the archive
+# (a hello naming one must show its token); beyond this the oldest are forgotten.
+MAX_KNOWN_DEVICES = 100_000
 REAP_INTERVAL_S = 1.0  # s between checks for timed-out phones and abandoned trials
 # Threads that write and fsync batches: on the event loop a disk's stall would stall every
 # connection. With one fsync per trial, an fsync takes milliseconds and the file system
@@ -358,6 +362,9 @@ class Hub:
         wanted = self.limits.commit_sync
         self._commit_mode = wanted if commit_mode_available(wanted) else "file"
         self.phones: dict[str, Phone] = {}
+        # Devices welcomed since start-up, oldest first (a dict as an ordered set): with the
+        # phones and the archive's trials, the devices whose hello must carry their token.
+        self._known_devices: dict[str, None] = {}
         self.viewers: set[Viewer] = set()
         self._audiences: dict[str, list[Viewer]] = {}  # phone → viewers it goes to (a cache)
         self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
@@ -501,7 +508,7 @@ class Hub:
         stage = Stage.AWAITING_HELLO
         phone: Phone | None = None
         errors_in_a_row = 0
-        pair_failures = 0
+        credential_failures = 0  # wrong pair codes and refused device tokens
         limit = RateLimit(self.limits.max_messages_per_s)
         try:
             while True:
@@ -532,7 +539,6 @@ class Hub:
                         await socket.send_text(encode(self._welcome(phone, paired=paired)))
                         self._announce()
                         if message.pair is not None and not paired:
-                            pair_failures += 1
                             raise ProtocolError(
                                 "unknown_pair_code",
                                 f"no viewer shows the code {message.pair}; "
@@ -557,6 +563,8 @@ class Hub:
                     errors_in_a_row = 0
                 except ProtocolError as error:
                     errors_in_a_row += 1
+                    if error.code in ("unknown_pair_code", protocol.BAD_DEVICE_TOKEN):
+                        credential_failures += 1
                     await socket.send_text(encode(error.to_message()))
                     if error.code == "protocol_version":
                         await socket.close(CLOSE_PROTOCOL_VERSION, "unsupported protocol version")
@@ -564,8 +572,10 @@ class Hub:
                     if error.code == "server_full":
                         await socket.close(CLOSE_SERVER_FULL, "too many phones on this server")
                         return
-                    if pair_failures >= MAX_PAIR_FAILURES:
-                        await socket.close(CLOSE_FORBIDDEN, "too many wrong pair codes")
+                    if credential_failures >= MAX_CREDENTIAL_FAILURES:
+                        await socket.close(
+                            CLOSE_FORBIDDEN, "too many wrong pair codes or device tokens"
+                        )
                         return
                     if errors_in_a_row >= MAX_ERRORS:
                         await socket.close(CLOSE_TOO_MANY_ERRORS, "too many refused messages")
@@ -587,6 +597,9 @@ class Hub:
         return sum(1 for p in self.phones.values() if p.socket is not None or p.trial is not None)
 
     async def _hello(self, message: Hello, socket: WebSocket, current: Phone | None) -> Phone:
+        # Before anything changes: a refused hello leaves the phone it named, its connection
+        # and its trial as they were (and this connection as it was).
+        self._check_device_token(message)
         phone = self.phones.get(message.device_id)
         joining = phone is None or (phone.socket is None and phone.trial is None)
         if joining and self._active_phones() >= self.limits.max_phones:
@@ -603,9 +616,44 @@ class Hub:
         phone.label = message.label
         phone.socket = socket
         phone.disconnected_at = None
+        self._remember_device(phone.phone_id)
         if phone.trial is None and message.trial_id is not None:
             await self._resume(phone, message.trial_id)
         return phone
+
+    def _check_device_token(self, message: Hello) -> None:
+        """A device the server knows, or one resuming a trial, must show the token its welcome
+        gave (compared in constant time); a new device gets one in its welcome."""
+        device_id = message.device_id
+        if self.pairings.device_token_valid(device_id, message.device_token):
+            return
+        if message.device_token is None and not self._device_known(device_id):
+            return
+        # (The token is never logged: the device id is not a secret, the token is.)
+        said = "a wrong" if message.device_token is not None else "no"
+        log.warning("hello as device %s with %s device token refused", device_id, said)
+        raise ProtocolError(
+            protocol.BAD_DEVICE_TOKEN,
+            f"device {device_id} is known to this server and this hello has {said} device "
+            "token for it; a phone without its token says hello as a new device",
+        )
+
+    def _device_known(self, device_id: str) -> bool:
+        """Has this device a live session, a welcome since start-up, or trials or a current
+        calibration in the archive? (An archive that cannot say counts as yes.)"""
+        if device_id in self.phones or device_id in self._known_devices:
+            return True
+        try:
+            return self.archive.knows_device(device_id)
+        except ArchiveError as error:
+            log.warning("device %s: the archive cannot say if it is known: %s", device_id, error)
+            return True
+
+    def _remember_device(self, device_id: str) -> None:
+        self._known_devices.pop(device_id, None)
+        self._known_devices[device_id] = None  # the newest last
+        while len(self._known_devices) > MAX_KNOWN_DEVICES:
+            del self._known_devices[next(iter(self._known_devices))]
 
     async def _resume(self, phone: Phone, trial_id: str) -> None:
         """After a server restart: continue the phone's interrupted trial where it stopped.

@@ -374,7 +374,10 @@ async def _drive(
     # The load generator times what it receives: its own collector's pauses are not the
     # server's latency.
     settle_gc()
-    runs = [PhoneRun(index=i, phone_id=f"bench-{i:04d}") for i in indices]
+    # Device ids new to the server at each run (every process of a run makes the same ones): a
+    # server that kept an earlier run's trials knows those devices, and would want their tokens.
+    run_tag = f"{int(start_at * 1000):x}"
+    runs = [PhoneRun(index=i, phone_id=f"bench-{run_tag}-{i:04d}") for i in indices]
     readies = [asyncio.Event() for _ in runs]
     window = _measured_from(start_at, lockstep)
     tasks = [

@@ -121,6 +121,10 @@ class Sample(_Message):
 
 
 PairCode = Annotated[str, Field(pattern=r"^[A-HJ-NP-Z2-9]{6}$")]
+# The phone's credential, as welcome gave it (the server's are 36 hex digits).
+DeviceToken = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_-]+$")]
+# The refusal of a hello that does not show the named device's token (see Hello.device_token).
+BAD_DEVICE_TOKEN = "bad_device_token"
 MAX_TRUTH_LENGTH = 1000.0  # m; a hand-held move is metres, not kilometres
 
 
@@ -133,6 +137,11 @@ class Hello(_Message):
     pair: PairCode | None = Field(default=None, description="a viewer's pair code")
     trial_id: Identifier | None = Field(
         default=None, description="the trial this phone still holds open (resumed if it can be)"
+    )
+    device_token: DeviceToken | None = Field(
+        default=None,
+        description="the token welcome gave this device; required with trial_id and for a "
+        "device the server knows",
     )
 
 
@@ -294,9 +303,18 @@ def parse_phone_message_and_data(text: str | bytes) -> tuple[PhoneMessageTypes, 
             f"{data.get('protocol')!r}; reload the phone page",
         )
     try:
-        return _phone_adapter.validate_python(data), data
+        message = _phone_adapter.validate_python(data)
     except ValidationError as error:
         raise ProtocolError("invalid", _describe(error), seq=_seq_of(data)) from None
+    if isinstance(message, Hello) and message.trial_id is not None and message.device_token is None:
+        # Whether a device without trial_id must show its token is the hub's to say (it knows
+        # which devices it has seen); resuming a trial always needs it.
+        raise ProtocolError(
+            BAD_DEVICE_TOKEN,
+            "a hello that resumes a trial must carry the device_token its welcome gave; "
+            "without it, say hello as a new device",
+        )
+    return message, data
 
 
 def parse_viewer_message(text: str | bytes) -> Watch | Ping:

@@ -182,11 +182,13 @@ def exposure_warning(settings: Settings, key_configured: bool) -> str | None:
     return textwrap.fill(text, width=96)
 
 
-_SECRET_QUERY = re.compile(r"\b(key|token)=[^&\s\"']*")
+# key=, token= and device_token= (a phone's, for its calibrations): `\b` alone would miss the last.
+_SECRET_QUERY = re.compile(r"\b(key|token|device_token)=[^&\s\"']*")
 
 
 class RedactSecrets(logging.Filter):
-    """Replaces ``key=...`` and ``token=...`` values in log records (uvicorn's access log)."""
+    """Replaces ``key=``, ``token=`` and ``device_token=`` values in log records (uvicorn's
+    access log)."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         if isinstance(record.args, tuple):

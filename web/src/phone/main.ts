@@ -31,7 +31,7 @@ import {
   storeCurrent,
   storeUseCalibration,
 } from "./calibrations";
-import { loadDeviceId } from "./device-id";
+import { type DeviceIdentity, loadDeviceIdentity, storeDeviceIdentity } from "./device-id";
 import type { TrialOptions } from "./messages";
 import { loadPairCode } from "./pair";
 import { posePicture } from "./pictures";
@@ -163,7 +163,8 @@ const panels = [...document.querySelectorAll<HTMLElement>("[data-panel]")];
 
 const params = new URLSearchParams(location.search);
 const holdSeconds = clamp(Number(params.get("hold") ?? DEFAULT_HOLD) || DEFAULT_HOLD, 1, 120);
-const deviceId = loadDeviceId();
+// The device id and its token; a new device when the server refused the token (see session.ts).
+let identity: DeviceIdentity = loadDeviceIdentity();
 const pipeline = new SensorPipeline();
 const rate = new RateMeter();
 const wizard = new CalibrationWizard(holdSeconds);
@@ -174,7 +175,7 @@ let useCalibration = loadUseCalibration();
 const state: PhonePageState = {
   connection: "closed",
   serverReachable: null,
-  deviceId,
+  deviceId: identity.deviceId,
   mode: "trial",
   trialId: null,
   recordingKind: null,
@@ -219,7 +220,13 @@ function makeSession(persistence: BacklogStore): PhoneSession {
   const pair = loadPairCode();
   return new PhoneSession({
     url: socketUrl("/ws/phone"),
-    deviceId,
+    deviceId: identity.deviceId,
+    deviceToken: identity.deviceToken,
+    onIdentity: (next) => {
+      identity = next;
+      storeDeviceIdentity(next);
+      state.deviceId = next.deviceId;
+    },
     userAgent: navigator.userAgent,
     ...(pair ? { pair } : {}),
     persistence,
@@ -483,7 +490,7 @@ async function showChoices(): Promise<void> {
   ui.choices.replaceChildren(listItem("Loading…"));
   let found: CalibrationSummary[];
   try {
-    found = await fetchCalibrations(deviceId, session.deviceToken);
+    found = await fetchCalibrations(session.deviceId, session.deviceToken);
   } catch (error) {
     ui.choices.replaceChildren(listItem(`Could not load the list: ${String(error)}`));
     return;
@@ -507,7 +514,7 @@ async function showChoices(): Promise<void> {
 
 async function choose(summary: CalibrationSummary): Promise<void> {
   try {
-    await chooseCalibration(deviceId, summary.calibration_id, session.deviceToken);
+    await chooseCalibration(session.deviceId, summary.calibration_id, session.deviceToken);
   } catch (error) {
     notice = `Could not choose that calibration: ${String(error)}`;
     render();

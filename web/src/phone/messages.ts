@@ -31,9 +31,14 @@ export function buildHello(options: {
   pair?: string;
   /** The trial this phone holds open: after a server restart the server resumes it. */
   trialId?: string;
+  /** The device's token from an earlier welcome: the server wants it for a device it knows. */
+  deviceToken?: string;
 }): HelloMessage {
   if (!DEVICE_ID_PATTERN.test(options.deviceId)) {
     throw new Error(`device id ${JSON.stringify(options.deviceId)} is not [A-Za-z0-9_-]{1,64}`);
+  }
+  if (options.trialId && !options.deviceToken) {
+    throw new Error("a hello that resumes a trial must carry the device token");
   }
   const message: HelloMessage = {
     type: "hello",
@@ -44,6 +49,7 @@ export function buildHello(options: {
   if (options.label) message.label = options.label.slice(0, MAX_NAME_LENGTH);
   if (options.pair) message.pair = options.pair;
   if (options.trialId) message.trial_id = options.trialId;
+  if (options.deviceToken) message.device_token = options.deviceToken;
   return message;
 }
 

@@ -20,6 +20,12 @@
  *
  * The hello names the trial the phone holds open, so a restarted server resumes it (welcome.trial
  * then names it) instead of the phone opening a new one.
+ *
+ * Identity: the hello carries the device token the first welcome gave (reported through
+ * {@link SessionOptions.onIdentity} to be kept). A server that knows the device id refuses a hello
+ * without it (`bad_device_token`): the phone then goes on as a new device, with a new id and no
+ * trial id; its pending batches go into a new trial, and the old trial stays on the server until
+ * its resume window closes it.
  */
 
 import {
@@ -48,6 +54,7 @@ import {
   buildVisibility,
   type TrialOptions,
 } from "./messages";
+import { type DeviceIdentity, makeDeviceId } from "./device-id";
 
 export type ConnectionState = "connecting" | "open" | "reconnecting" | "closed";
 
@@ -170,6 +177,12 @@ export interface StoppedTrial {
 export interface SessionOptions {
   url: string;
   deviceId: string;
+  /** The token an earlier welcome gave this device id (kept by the page), or null. */
+  deviceToken?: string | null;
+  /** Called when the identity changes: a welcome gave a token, or a refused one made a new id. */
+  onIdentity?: (identity: DeviceIdentity) => void;
+  /** Makes the id of a new device (tests replace it); crypto's random UUID by default. */
+  makeDeviceId?: () => string;
   userAgent: string;
   label?: string;
   /** A viewer's pair code for hello. */
@@ -203,8 +216,10 @@ export class PhoneSession {
   serverCalibration: CalibrationSummary | null | undefined = undefined;
   /** welcome.paired; null when the server does not say. */
   paired: boolean | null = null;
-  /** welcome.device_token: shows this phone's own calibrations over REST. */
-  deviceToken: string | null = null;
+  /** The device id hello names; a new one when the server refused this phone's token. */
+  deviceId: string;
+  /** welcome.device_token: this phone's credential in hello and for its calibrations over REST. */
+  deviceToken: string | null;
   /** trial_started.calibration_id: the calibration the server applies to this trial. */
   trialCalibrationId: string | null = null;
   /** Tape-measure readings of the current (or last) trial, by index. */
@@ -243,6 +258,7 @@ export class PhoneSession {
   // seq, were already answered by it (the server sends one per batch that skipped ahead).
   private outOfOrderResend: { expectedSeq: number; sentBelow: number } | null = null;
   private reconnectAttempts = 0;
+  private renewedDevice = false; // this connection already went on as a new device
   private reconnectTimer: Timer | null = null;
   private resendTimer: Timer | null = null;
   private pingTimer: ReturnType<typeof setInterval> | null = null;
@@ -253,6 +269,8 @@ export class PhoneSession {
     this.options = options;
     this.transportFactory = options.transport ?? webSocketTransport;
     this.settings = { ...DEFAULT_SESSION_SETTINGS, ...options.settings };
+    this.deviceId = options.deviceId;
+    this.deviceToken = options.deviceToken ?? null;
   }
 
   // ------------------------------------------------------------------ what the page calls
@@ -407,6 +425,7 @@ export class PhoneSession {
   private connect(): void {
     this.connection = this.reconnectAttempts === 0 ? "connecting" : "reconnecting";
     this.welcomed = false;
+    this.renewedDevice = false;
     this.transport = this.transportFactory(this.options.url, {
       onOpen: () => {
         this.onOpen();
@@ -421,18 +440,44 @@ export class PhoneSession {
   private onOpen(): void {
     this.connection = "open";
     this.lastHeard = Date.now();
+    this.sendHello();
+    this.pingTimer = setInterval(() => this.keepAlive(), this.settings.pingInterval);
+  }
+
+  /** hello with the device's token; the open trial is named only with it (no resume without). */
+  private sendHello(): void {
+    const token = this.deviceToken;
+    const resume = this.trialId !== null && (this.phase === "open" || this.phase === "stopping");
     this.send(
       buildHello({
-        deviceId: this.options.deviceId,
+        deviceId: this.deviceId,
         userAgent: this.options.userAgent,
         ...(this.options.label ? { label: this.options.label } : {}),
         ...(this.options.pair ? { pair: this.options.pair } : {}),
-        ...(this.trialId !== null && (this.phase === "open" || this.phase === "stopping")
-          ? { trialId: this.trialId }
-          : {}),
+        ...(token !== null ? { deviceToken: token } : {}),
+        ...(token !== null && resume && this.trialId !== null ? { trialId: this.trialId } : {}),
       }),
     );
-    this.pingTimer = setInterval(() => this.keepAlive(), this.settings.pingInterval);
+  }
+
+  /**
+   * The server knows this device id and refused the hello's token (none, or not its own): go on
+   * as a new device, once per connection. The old trial is not ours to resume any more; what is
+   * pending goes into a new trial after the welcome.
+   */
+  private renewDevice(error: ErrorMessage): void {
+    if (this.renewedDevice || this.transport === null) {
+      console.warn(`phonepose: the server refused this phone's new device too: ${error.message}`);
+      return;
+    }
+    console.warn(`phonepose: ${error.message}; going on as a new device`);
+    this.renewedDevice = true;
+    this.deviceId = (this.options.makeDeviceId ?? makeDeviceId)();
+    this.deviceToken = null;
+    this.trialId = null;
+    this.serverCalibration = undefined;
+    this.options.onIdentity?.({ deviceId: this.deviceId, deviceToken: null });
+    this.sendHello();
   }
 
   private onClose(code: number): void {
@@ -585,7 +630,10 @@ export class PhoneSession {
       case "welcome":
         if (message.calibration !== undefined) this.serverCalibration = message.calibration;
         this.paired = message.paired ?? null;
-        this.deviceToken = message.device_token ?? this.deviceToken;
+        if (message.device_token !== undefined && message.device_token !== this.deviceToken) {
+          this.deviceToken = message.device_token;
+          this.options.onIdentity?.({ deviceId: this.deviceId, deviceToken: this.deviceToken });
+        }
         this.onWelcome(message);
         break;
       case "trial_started":
@@ -761,6 +809,9 @@ export class PhoneSession {
         break;
       case "protocol_version":
         this.protocolRefused = true; // the server closes with 4002 next; no reconnects then
+        break;
+      case "bad_device_token":
+        this.renewDevice(error);
         break;
       default:
         console.warn(`phonepose: server error ${error.code}: ${error.message}`);
