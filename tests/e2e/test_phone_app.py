@@ -566,6 +566,43 @@ def test_pwa_installs_and_opens_offline(
     save_screenshot(page, "phone-offline-landscape.png")
 
 
+# -- identity ----------------------------------------------------------------------------------
+
+STORED_IDENTITY = """() => ({
+    id: localStorage.getItem("phonepose.device_id"),
+    token: JSON.parse(localStorage.getItem("phonepose.device_token") ?? "null"),
+})"""
+
+
+def test_a_page_that_lost_its_token_goes_on_as_a_new_device(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
+) -> None:
+    """The token the welcome gave is kept with the device id and never shown; without it the
+    server refuses the known id, and the page says hello again as a new device."""
+    page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+    script.hold_until(
+        lambda: page.evaluate(STORED_IDENTITY)["token"] is not None, ACK_TIMEOUT, "a token"
+    )
+    first = page.evaluate(STORED_IDENTITY)
+    token = first["token"]["token"]
+    assert first["token"]["device_id"] == first["id"] == page_state(page)["deviceId"]
+    assert token not in page.evaluate("() => document.documentElement.outerHTML")
+    assert token not in json.dumps(page_state(page))
+    page.evaluate('() => localStorage.removeItem("phonepose.device_token")')
+    page.reload()
+    script.hold_until(
+        lambda: page.evaluate(STORED_IDENTITY)["token"] is not None, ACK_TIMEOUT, "a new token"
+    )
+    again = page.evaluate(STORED_IDENTITY)
+    assert again["id"] != first["id"] and again["token"]["device_id"] == again["id"]
+    assert page_state(page)["deviceId"] == again["id"]
+    assert page_state(page)["lastError"]["code"] == "bad_device_token"
+    expect(page.get_by_test_id("connection")).to_have_attribute("data-state", "open")
+    expect(page.get_by_test_id("device-id")).to_have_text(again["id"])
+    log = server.log_text()
+    assert token not in log and again["token"]["token"] not in log
+
+
 # -- layout ------------------------------------------------------------------------------------
 
 MIN_TOUCH_PX = 44  # px, the smallest touch target the platforms recommend
