@@ -22,7 +22,8 @@ from starlette.testclient import WebSocketTestSession
 from phonepose import tracking
 from phonepose.app import create_app
 from phonepose.core.simulate import simulate
-from phonepose.live import Hub, Viewer
+from phonepose.live import Hub
+from phonepose.live_viewers import Viewer
 from phonepose.settings import Settings
 from phonepose.tracking import TrialSpec, TrialTracking, WorkerPool, samples_from_rows
 
