@@ -433,6 +433,8 @@ class Hub:
                     errors_in_a_row += 1
                     if error.code in ("unknown_pair_code", protocol.BAD_DEVICE_TOKEN):
                         credential_failures += 1
+                        # (Its words name the device id, never a token: ids are not secrets.)
+                        log.warning("hello refused (%s): %s", error.code, error.message)
                     await socket.send_text(encode(error.to_message()))
                     if error.code == "protocol_version":
                         await socket.close(CLOSE_PROTOCOL_VERSION, "unsupported protocol version")
@@ -497,9 +499,7 @@ class Hub:
             return
         if message.device_token is None and not self._device_known(device_id):
             return
-        # (The token is never logged: the device id is not a secret, the token is.)
         said = "a wrong" if message.device_token is not None else "no"
-        log.warning("hello as device %s with %s device token refused", device_id, said)
         raise ProtocolError(
             protocol.BAD_DEVICE_TOKEN,
             f"device {device_id} is known to this server and this hello has {said} device "
