@@ -62,7 +62,12 @@ UPRIGHT = multiply(TURNED, axis_angle(X_AXIS, QUARTER_TURN))  # turn, then tilt 
 
 # Checkpoints: late in each hold, so the filter has settled and the last pose has arrived.
 CHECK_TURNED = TILT_START - 0.15  # s
-CHECK_UPRIGHT = SCRIPT_END - 0.05  # s
+# The tilt is checked once the script ends, while the phone keeps holding the last pose: the
+# accelerometer corrects tilt over about a second, and on a loaded machine the pages and the
+# tracker run late, so a check at a fixed instant can catch it settling. A wrong axis, sign or
+# frame never settles. (Yaw has no reference to settle to: it is checked at its instant.)
+SETTLE_TIMEOUT = 5.0  # s of holding still for the tilt to come within the tolerance
+HOLD_STEP = 0.2  # s of readings pushed between two looks at the viewer
 
 # Orientation tolerance. What limits agreement with the script:
 # - Chromium rounds rotation rates to 0.1 °/s (exact here: 45 °/s) and angles to 0.1°;
@@ -190,15 +195,14 @@ def test_scripted_motion_reaches_viewer_and_archive(
         measured[name] = math.degrees(angle_between(q, expected))
         print(f"{name}: viewer q = {q}, error {measured[name]:.2f}°")
 
-    play(
-        sensors,
-        scripted_motion,
-        SCRIPT_END,
-        at={
-            CHECK_TURNED: lambda: check("turned", TURNED),
-            CHECK_UPRIGHT: lambda: check("upright", UPRIGHT),
-        },
-    )
+    play(sensors, scripted_motion, SCRIPT_END, at={CHECK_TURNED: lambda: check("turned", TURNED)})
+    settle_by = time.monotonic() + SETTLE_TIMEOUT
+    check("upright", UPRIGHT)
+    while measured["upright"] >= math.degrees(ORIENTATION_TOLERANCE) and (
+        time.monotonic() < settle_by
+    ):
+        play(sensors, lambda _: scripted_motion(SCRIPT_END), HOLD_STEP)
+        check("upright", UPRIGHT)
     save_screenshot(viewer, "viewer.png")
     viewer_state = page_state(viewer)
     assert viewer_state["pose"] is not None and viewer_state["framesRendered"] > 0
