@@ -6,13 +6,16 @@ then fed to the trial's tracker. Its poses (in the start frame) go to the phone 
 viewer allowed to see it; when the tracker revises a finished move, a ``correction`` replaces
 the provisional path, and the move's ``measurement`` (the tape measure) follows.
 
-A viewer has a mailbox: the latest pose per phone (a slow viewer only ever misses old poses; it
-never slows a phone or the archive) and an ordered queue of the rare messages that must not be
-dropped (corrections, measurements).
+A viewer has a mailbox (:mod:`phonepose.live_viewers`): the latest pose per phone (a slow viewer
+only ever misses old poses; it never slows a phone or the archive) and an ordered queue of the
+rare messages that must not be dropped (corrections, measurements). The calibration a trial
+applies, and the fit that ends a calibration trial, are in :mod:`phonepose.live_calibrations`.
 
 Who sees what: with no access key configured the server is open (every viewer sees every
 phone). With one, a viewer sees the phones paired with its session (:mod:`phonepose.pairing`),
-or every phone when it gives the key.
+or every phone when it gives the key. A phone is the device whose token it shows: a hello that
+names a device the server knows, or a trial to resume, without that device's token is refused
+(``bad_device_token``) and changes nothing.
 """
 
 from __future__ import annotations
@@ -36,9 +39,17 @@ from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 from phonepose import protocol
 from phonepose.archive import Archive, ArchiveError, TrialWriter, commit, commit_mode_available
 from phonepose.core import lever_arm, trackers
-from phonepose.core.calibration import AccelerometerCalibration, CalibrationError, calibrate
+from phonepose.core.calibration import AccelerometerCalibration
 from phonepose.core.samples import Samples
-from phonepose.pairing import Pairings, ViewerSession
+from phonepose.live_calibrations import (
+    calibration_for,
+    calibration_summary,
+    current_calibration,
+    fit_calibration,
+    stored_calibration,
+)
+from phonepose.live_viewers import Viewer
+from phonepose.pairing import Pairings
 from phonepose.protocol import (
     Batch,
     Hello,
@@ -63,12 +74,13 @@ log = logging.getLogger("phonepose.live")
 
 ANNOUNCE_INTERVAL_MS = 1000.0  # ms between refreshes of the viewers' phone list while streaming
 RATE_WINDOW = 2.0  # s of sample times over which the sample rate is measured
-PATH_POINTS_LIMIT = 4000  # path points kept in a slow viewer's mailbox before old ones go
-POSES_WAITING_LIMIT = 700  # poses (of ~6 points) kept for a slow viewer before old ones go
 LATENCY_KEPT = 200_000  # batches whose arrival → broadcast time the hub keeps (a few minutes)
-EVENTS_LIMIT = 500  # corrections/measurements queued for a stalled viewer before old ones go
 MAX_ERRORS = 50  # refused messages in a row before a phone is disconnected (close 4008)
-MAX_PAIR_FAILURES = 5  # wrong pair codes on one connection before it is closed (close 4003)
+# Wrong pair codes and refused device tokens on one connection before it is closed (4003).
+MAX_CREDENTIAL_FAILURES = 5
+# Devices welcomed since the server started that it remembers without a trial in the archive
+# (a hello naming one must show its token); beyond this the oldest are forgotten.
+MAX_KNOWN_DEVICES = 100_000
 REAP_INTERVAL_S = 1.0  # s between checks for timed-out phones and abandoned trials
 # Threads that write and fsync batches: on the event loop a disk's stall would stall every
 # connection. With one fsync per trial, an fsync takes milliseconds and the file system
@@ -82,10 +94,6 @@ CLOSE_FORBIDDEN = 4003
 CLOSE_TOO_MANY_ERRORS = 4008
 CLOSE_TIMEOUT = 4010
 CLOSE_SERVER_FULL = 4013
-
-# Calibration verdicts: RMS over the poses of |calibrated mean| − g.
-GOOD_RESIDUAL_MG = 5.0  # mg; the benchmark's six-face fits land near 1–2 mg
-FAIR_RESIDUAL_MG = 15.0  # mg; beyond this, position drifts visibly within a second
 
 
 @dataclass(frozen=True)
@@ -107,10 +115,6 @@ class LiveLimits:
 
 def _now_ms() -> float:
     return time.time() * 1000.0
-
-
-def _round_list(values: Any, digits: int) -> list[float]:
-    return [round(float(v), digits) for v in values]
 
 
 class Stage(enum.Enum):
@@ -203,145 +207,6 @@ class Phone:
         }
 
 
-class Viewer:
-    """A viewer connection with a mailbox: the poses per phone not yet sent, and ordered events.
-
-    Poses are kept encoded, as the tracker made them. When a viewer keeps up, each is sent as
-    it is; when it falls behind, the waiting poses of a phone go out as one (the newest, with
-    the path and series of all of them, so its plots have no gap), and the oldest go first when
-    too many wait: a slow viewer only ever misses old poses, and never slows a phone.
-    """
-
-    def __init__(self, socket: WebSocket, session: ViewerSession, *, sees_all: bool) -> None:
-        self.socket = socket
-        self.session = session
-        self.sees_all = sees_all
-        self.watching: set[str] = set()  # empty: every phone it may see
-        self._poses: dict[str, tuple[str, deque[str]]] = {}  # phone → (trial, poses waiting)
-        self._events: deque[str] = deque()
-        self._phones: dict[str, Any] | None = None
-        self._wake = asyncio.Event()
-
-    def may_see(self, phone_id: str) -> bool:
-        return self.sees_all or phone_id in self.session.phones
-
-    def wants(self, phone_id: str) -> bool:
-        return self.may_see(phone_id) and (not self.watching or phone_id in self.watching)
-
-    def post_phones(self, message: dict[str, Any]) -> None:
-        self._phones = message
-        self._wake.set()
-
-    def post_pose(self, phone_id: str, trial_id: str, text: str) -> None:
-        """The newest pose of a phone, encoded."""
-        waiting = self._poses.get(phone_id)
-        if waiting is not None and waiting[0] == trial_id:
-            waiting[1].append(text)
-        else:  # a new trial's poses replace an old one's
-            self._poses[phone_id] = (trial_id, deque([text], maxlen=POSES_WAITING_LIMIT))
-        self._wake.set()
-
-    def post_event(self, message: dict[str, Any]) -> None:
-        """A message that must arrive, in order, after the poses it revises.
-
-        A message without a ``phone_id`` (a pong) comes after every pose already posted, so a
-        viewer's ping tells it when all it was sent before has arrived.
-        """
-        phone_ids = [message["phone_id"]] if "phone_id" in message else list(self._poses)
-        for phone_id in phone_ids:
-            text = self._take_pose(phone_id)
-            if text is not None:
-                self._events.append(text)
-        self._events.append(encode(message))
-        while len(self._events) > EVENTS_LIMIT:
-            self._events.popleft()
-        self._wake.set()
-
-    def _take_pose(self, phone_id: str) -> str | None:
-        waiting = self._poses.pop(phone_id, None)
-        if waiting is None:
-            return None
-        texts = waiting[1]
-        return texts[0] if len(texts) == 1 else _merge_poses(texts)
-
-    async def pump(self) -> None:
-        """Send what the mailbox holds until the connection ends."""
-        while True:
-            await self._wake.wait()
-            self._wake.clear()
-            if self._phones is not None:
-                message, self._phones = self._phones, None
-                await self.socket.send_text(encode(message))
-            while self._events:
-                await self.socket.send_text(self._events.popleft())
-            while self._poses:
-                text = self._take_pose(next(iter(self._poses)))
-                if text is not None:
-                    await self.socket.send_text(text)
-
-
-def _merge_poses(texts: deque[str]) -> str:
-    """Waiting poses of one trial as one: the newest, with every path point and series value."""
-    poses = [orjson.loads(text) for text in texts]
-    newest = poses[-1]
-    path = [point for pose in poses for point in pose["path"]][-PATH_POINTS_LIMIT:]
-    series = {
-        key: [value for pose in poses for value in pose["series"][key]][-PATH_POINTS_LIMIT:]
-        for key in newest["series"]
-    }
-    return encode({**newest, "path": path, "series": series})
-
-
-def calibration_summary(
-    calibration: AccelerometerCalibration, *, device_id: str, created_ms: int
-) -> dict[str, Any]:
-    """What a phone shows and the archive keeps of a fitted calibration."""
-    residual = calibration.residual_mg if calibration.residual_mg is not None else float("nan")
-    if residual <= GOOD_RESIDUAL_MG:
-        verdict = "good"
-    elif residual <= FAIR_RESIDUAL_MG:
-        verdict = "fair"
-    else:
-        verdict = "poor"
-    worst = max(calibration.poses, key=lambda p: abs(p.residual_mg), default=None)
-    text = f"{verdict}: the poses agree with 1 g to {residual:.1f} mg RMS"
-    if worst is not None:
-        text += f" (worst {worst.residual_mg:+.1f} mg, {worst.label})"
-    if calibration.method == "four-pose":
-        text += (
-            "; the four-pose method trusts the phone to sit exactly on each face, "
-            "the six-face extension does not"
-        )
-    if calibration.note is not None:
-        text += f"; {calibration.note}"
-    return {
-        "device_id": device_id,
-        "created_ms": created_ms,
-        "method": calibration.method,
-        "bias": _round_list(calibration.bias, 6),
-        "gain": [_round_list(row, 6) for row in calibration.gain],
-        "residual_mg": None if calibration.residual_mg is None else round(residual, 3),
-        "poses": [
-            {
-                "label": pose.label,
-                "residual_mg": round(pose.residual_mg, 3),
-                "residual_uncalibrated_mg": (
-                    None
-                    if pose.residual_uncalibrated_mg is None
-                    else round(pose.residual_uncalibrated_mg, 3)
-                ),
-                "start_s": pose.start_s,
-                "end_s": pose.end_s,
-            }
-            for pose in calibration.poses
-        ],
-        "kept_defaults": list(calibration.kept_defaults),
-        "verdict": verdict,
-        "verdict_text": text,
-        "model": calibration.to_json(),
-    }
-
-
 class Hub:
     def __init__(
         self,
@@ -367,6 +232,9 @@ class Hub:
         wanted = self.limits.commit_sync
         self._commit_mode = wanted if commit_mode_available(wanted) else "file"
         self.phones: dict[str, Phone] = {}
+        # Devices welcomed since start-up, oldest first (a dict as an ordered set): with the
+        # phones and the archive's trials, the devices whose hello must carry their token.
+        self._known_devices: dict[str, None] = {}
         self.viewers: set[Viewer] = set()
         self._audiences: dict[str, list[Viewer]] = {}  # phone → viewers it goes to (a cache)
         self._storage = ThreadPoolExecutor(STORAGE_THREADS, thread_name_prefix="phonepose-store")
@@ -510,7 +378,7 @@ class Hub:
         stage = Stage.AWAITING_HELLO
         phone: Phone | None = None
         errors_in_a_row = 0
-        pair_failures = 0
+        credential_failures = 0  # wrong pair codes and refused device tokens
         limit = RateLimit(self.limits.max_messages_per_s)
         try:
             while True:
@@ -541,7 +409,6 @@ class Hub:
                         await socket.send_text(encode(self._welcome(phone, paired=paired)))
                         self._announce()
                         if message.pair is not None and not paired:
-                            pair_failures += 1
                             raise ProtocolError(
                                 "unknown_pair_code",
                                 f"no viewer shows the code {message.pair}; "
@@ -566,6 +433,10 @@ class Hub:
                     errors_in_a_row = 0
                 except ProtocolError as error:
                     errors_in_a_row += 1
+                    if error.code in ("unknown_pair_code", protocol.BAD_DEVICE_TOKEN):
+                        credential_failures += 1
+                        # (Its words name the device id, never a token: ids are not secrets.)
+                        log.warning("hello refused (%s): %s", error.code, error.message)
                     await socket.send_text(encode(error.to_message()))
                     if error.code == "protocol_version":
                         await socket.close(CLOSE_PROTOCOL_VERSION, "unsupported protocol version")
@@ -573,8 +444,10 @@ class Hub:
                     if error.code == "server_full":
                         await socket.close(CLOSE_SERVER_FULL, "too many phones on this server")
                         return
-                    if pair_failures >= MAX_PAIR_FAILURES:
-                        await socket.close(CLOSE_FORBIDDEN, "too many wrong pair codes")
+                    if credential_failures >= MAX_CREDENTIAL_FAILURES:
+                        await socket.close(
+                            CLOSE_FORBIDDEN, "too many wrong pair codes or device tokens"
+                        )
                         return
                     if errors_in_a_row >= MAX_ERRORS:
                         await socket.close(CLOSE_TOO_MANY_ERRORS, "too many refused messages")
@@ -596,6 +469,9 @@ class Hub:
         return sum(1 for p in self.phones.values() if p.socket is not None or p.trial is not None)
 
     async def _hello(self, message: Hello, socket: WebSocket, current: Phone | None) -> Phone:
+        # Before anything changes: a refused hello leaves the phone it named, its connection
+        # and its trial as they were (and this connection as it was).
+        self._check_device_token(message)
         phone = self.phones.get(message.device_id)
         joining = phone is None or (phone.socket is None and phone.trial is None)
         if joining and self._active_phones() >= self.limits.max_phones:
@@ -612,9 +488,42 @@ class Hub:
         phone.label = message.label
         phone.socket = socket
         phone.disconnected_at = None
+        self._remember_device(phone.phone_id)
         if phone.trial is None and message.trial_id is not None:
             await self._resume(phone, message.trial_id)
         return phone
+
+    def _check_device_token(self, message: Hello) -> None:
+        """A device the server knows, or one resuming a trial, must show the token its welcome
+        gave (compared in constant time); a new device gets one in its welcome."""
+        device_id = message.device_id
+        if self.pairings.device_token_valid(device_id, message.device_token):
+            return
+        if message.device_token is None and not self._device_known(device_id):
+            return
+        said = "a wrong" if message.device_token is not None else "no"
+        raise ProtocolError(
+            protocol.BAD_DEVICE_TOKEN,
+            f"device {device_id} is known to this server and this hello has {said} device "
+            "token for it; a phone without its token says hello as a new device",
+        )
+
+    def _device_known(self, device_id: str) -> bool:
+        """Has this device a live session, a welcome since start-up, or trials or a current
+        calibration in the archive? (An archive that cannot say counts as yes.)"""
+        if device_id in self.phones or device_id in self._known_devices:
+            return True
+        try:
+            return self.archive.knows_device(device_id)
+        except ArchiveError as error:
+            log.warning("device %s: the archive cannot say if it is known: %s", device_id, error)
+            return True
+
+    def _remember_device(self, device_id: str) -> None:
+        self._known_devices.pop(device_id, None)
+        self._known_devices[device_id] = None  # the newest last
+        while len(self._known_devices) > MAX_KNOWN_DEVICES:
+            del self._known_devices[next(iter(self._known_devices))]
 
     async def _resume(self, phone: Phone, trial_id: str) -> None:
         """After a server restart: continue the phone's interrupted trial where it stopped.
@@ -628,7 +537,7 @@ class Hub:
                 return
             writer = self.archive.reopen(trial_id)
             recording = self.archive.recording(trial_id)
-            calibration = self._stored_calibration(meta.get("calibration_id"))
+            calibration = stored_calibration(self.archive, meta.get("calibration_id"))
             arm = self._stored_lever_arm(meta.get("calibration_id"), str(meta.get("kind")))
         except ArchiveError as error:
             log.warning("trial %s of %s not resumed: %s", trial_id, phone.phone_id, error)
@@ -670,35 +579,11 @@ class Hub:
         if not quiet:
             self._post_events(phone, output.events)
 
-    def _stored_calibration(self, calibration_id: Any) -> AccelerometerCalibration | None:
-        if not isinstance(calibration_id, str):
-            return None
-        summary = self.archive.calibration(calibration_id)
-        try:
-            return AccelerometerCalibration.from_json(summary["model"])
-        except (KeyError, ValueError, TypeError):
-            return None
-
-    def _stored_lever_arm(self, calibration_id: Any, kind: str) -> list[float] | None:
-        """The lever arm a trial's calibration carries; none for the fits' own recordings."""
-        if not isinstance(calibration_id, str) or kind in ("calibration", "lever_arm"):
-            return None
-        offset = lever_arm.offset_of(self.archive.calibration(calibration_id))
-        return None if offset is None else [float(v) for v in offset]
-
     def _pair(self, message: Hello, phone: Phone) -> bool:
         self._audiences_changed()
         if message.pair is None:
             return self.pairings.paired(phone.phone_id)
         return self.pairings.join(message.pair, phone.phone_id) is not None
-
-    def _current_calibration(self, phone_id: str) -> dict[str, Any] | None:
-        try:
-            current: dict[str, Any] | None = self.archive.current_calibration(phone_id)
-        except ArchiveError as error:
-            log.warning("calibration of %s not read: %s", phone_id, error)
-            return None
-        return current
 
     def _welcome(self, phone: Phone, *, paired: bool) -> dict[str, Any]:
         trial = phone.trial
@@ -715,36 +600,11 @@ class Hub:
                 if trial
                 else None
             ),
-            "calibration": self._current_calibration(phone.phone_id),
+            "calibration": current_calibration(self.archive, phone.phone_id),
             "paired": paired,
             # The phone's credential for its own calibrations over REST (X-Phonepose-Device).
             "device_token": self.pairings.device_token(phone.phone_id),
         }
-
-    def _calibration_for(
-        self, phone: Phone, message: TrialStart
-    ) -> tuple[str | None, AccelerometerCalibration | None]:
-        if message.kind == "calibration" or message.calibration_id == "none":
-            return None, None  # a calibration is fitted to raw readings
-        try:
-            if message.calibration_id is None:
-                summary = self.archive.current_calibration(phone.phone_id)
-            else:
-                summary = self.archive.calibration(message.calibration_id)
-        except ArchiveError as error:
-            raise ProtocolError(
-                "unknown_calibration", f"no calibration {message.calibration_id!r}: {error}"
-            ) from None
-        if summary is None:
-            return None, None
-        try:
-            model = AccelerometerCalibration.from_json(summary["model"])
-        except (KeyError, ValueError, TypeError):
-            raise ProtocolError(
-                "unknown_calibration",
-                f"calibration {summary.get('calibration_id')!r} cannot be read; calibrate again",
-            ) from None
-        return str(summary["calibration_id"]), model
 
     async def _start_trial(self, phone: Phone, message: TrialStart) -> dict[str, Any]:
         name = message.tracker or self.default_tracker
@@ -752,7 +612,7 @@ class Hub:
             raise ProtocolError(
                 "unknown_tracker", f"no tracker {name!r}; known: {', '.join(trackers.names())}"
             )
-        calibration_id, calibration = self._calibration_for(phone, message)
+        calibration_id, calibration = calibration_for(self.archive, phone.phone_id, message)
         try:
             arm = self._stored_lever_arm(calibration_id, message.kind)
         except ArchiveError:
@@ -810,31 +670,12 @@ class Hub:
         except ArchiveError as error:
             raise ProtocolError("storage", str(error)) from None
 
-    def _fit_calibration(
-        self, phone: Phone, trial: Trial
-    ) -> tuple[dict[str, Any] | None, str | None]:
-        try:
-            recording = self.archive.recording(trial.trial_id)
-        except ArchiveError as error:
-            return None, f"the calibration recording cannot be read: {error}"
-        samples = recording.samples
-        if len(samples) < 2:
-            return None, "no samples were recorded; hold each pose still until it is done"
-        try:
-            fitted = calibrate(samples.t, samples.accelerometer, samples.gyroscope, method="auto")
-        except CalibrationError as error:
-            return None, str(error)
-        summary = calibration_summary(fitted, device_id=phone.phone_id, created_ms=int(_now_ms()))
-        summary["trial_id"] = trial.trial_id
-        # The sensor has not moved in the phone: a new accelerometer fit keeps the lever arm.
-        current = self._current_calibration(phone.phone_id)
-        if current is not None and isinstance(current.get("lever_arm"), dict):
-            summary["lever_arm"] = current["lever_arm"]
-        try:
-            summary["calibration_id"] = self.archive.save_calibration(phone.phone_id, summary)
-        except ArchiveError as error:
-            return None, f"the calibration could not be stored: {error}"
-        return summary, None
+    def _stored_lever_arm(self, calibration_id: Any, kind: str) -> list[float] | None:
+        """The lever arm a trial's calibration carries; none for the fits' own recordings."""
+        if not isinstance(calibration_id, str) or kind in ("calibration", "lever_arm"):
+            return None
+        offset = lever_arm.offset_of(self.archive.calibration(calibration_id))
+        return None if offset is None else [float(v) for v in offset]
 
     def _fit_lever_arm(
         self, phone: Phone, trial: Trial
@@ -924,8 +765,10 @@ class Hub:
         }
         fields: dict[str, Any] = {}
         if trial.kind in ("calibration", "lever_arm"):
-            fit = self._fit_calibration if trial.kind == "calibration" else self._fit_lever_arm
-            calibration, problem = fit(phone, trial)
+            if trial.kind == "calibration":
+                calibration, problem = fit_calibration(self.archive, phone.phone_id, trial.trial_id)
+            else:
+                calibration, problem = self._fit_lever_arm(phone, trial)
             stopped["calibration"] = calibration
             stopped["calibration_error"] = problem
             fields["calibration_result_id"] = calibration and calibration["calibration_id"]
