@@ -55,30 +55,16 @@ ACK_TIMEOUT = 10.0  # s for the first acknowledgements (the first sample is held
 STOP_TIMEOUT = 20.0  # s for every batch acknowledged and the result
 RUN_TIMEOUT = 30.0  # s for the trial's stored run
 
-# Tolerances, from the figures measured (tests/data/README.md has them all): runs of this test
-# with the default tracker (eskf), and the same samples replayed offline through a model of the
-# browser's sampling (its own 60 Hz clock against the playback's, 1.5 ms jitter, 8 draws). The
-# browser's clock beats against the playback's: 3-13 % of the samples of the move are read twice
-# or not at all, and the tracker's result moves with that count. Each bound fails a tracker that
-# never moves or one that runs away; the horizontal one is far from the issue's target.
-#
-# Path length (motion capture: 8.37 m): 1.00-1.42× in the eleven browser runs that kept their
-# rests, 1.00-1.28× offline. A tracker that never moves gives 0; the thesis method's 14.5 m is
-# 1.74×.
-PATH_LENGTH_RANGE = (0.6, 1.7)  # fractions of the true path length
-# Highest point of the move above the start (motion capture: 0.66 m): 0.63-1.12 m in both. A
-# tracker that never moves gives 0.
-PEAK_HEIGHT_RANGE = (0.5, 2.0)  # fractions of the true peak height
-# Vertical displacement between the two rests (truth: 0): 0.02-0.40 m in the browser, up to
-# 0.62 m offline.
-VERTICAL_TOLERANCE_M = 1.0
-# Horizontal displacement between the two rests (truth: 0): 0.4-6.9 m in the browser, 0.6-5.6 m
-# offline, with a claimed 1σ of 0.7 m: the tracker's drift over an 18 s move. This bound catches
-# a runaway (the issue's 2 km) and a lost rest only.
-HORIZONTAL_TOLERANCE_M = 10.0
-# The issue's target for the endpoint (standing still, 0 here, + 30 cm): printed, not asserted,
-# until the default tracker meets it.
-ENDPOINT_TARGET_M = 0.3
+# What the issue asks of any motion, here a real one: the endpoint at most standing still's (0
+# here: the device is put back where it started) plus 30 cm; the move between the rests either
+# measured with a σ its error is within 3 of, or refused with a sentence (an 18 s slow move is
+# more than browser-grade sensors can measure: the default tracker holds it, with σ the hand's
+# reach); every σ finite and positive; and the positions within a hand's reach of where the
+# device went, never the kilometres the unbounded tracker reported. A tracker that runs away
+# fails the endpoint and the reach; one that reports no move or no σ fails the σ checks.
+ENDPOINT_SLACK_M = 0.3  # m, beyond standing still's endpoint error
+SIGMAS = 3.0  # the measured move's error within this many of its σ
+REACH_M = 0.5  # m, the default tracker's prior on a hand's displacement (core.bounds)
 
 
 # -- the excerpt -------------------------------------------------------------------------------
@@ -190,14 +176,6 @@ def phone_context(browser: Browser) -> Iterator[BrowserContext]:
     fresh.close()
 
 
-# The default tracker fails these bounds in 4 of 15 runs (paths of 16, 22 and 72 m; a final rest
-# lost), all four while the machine was loaded (load average 9-11 on two cores: Chromium dropped
-# bursts of events of up to 140 ms). Issue #16 is the fix; the mark goes when the default tracker
-# passes here every time.
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue #16: the default tracker can lose a rest or run away on this real recording",
-)
 def test_recorded_move_between_rests_matches_motion_capture(
     server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
 ) -> None:
@@ -227,44 +205,33 @@ def test_recorded_move_between_rests_matches_motion_capture(
     run = server.api(f"/api/trials/{state['trialId']}/runs/{result['tracker']}")
     d = result["displacement_m"]
     positions = run["trajectory"]["p"]
-    peak_height = max(p[2] - positions[0][2] for p in positions)
-    horizontal = math.hypot(d[0] - truth.displacement[0], d[1] - truth.displacement[1])
-    vertical = abs(d[2] - truth.displacement[2])
+    farthest = max(math.dist(p, positions[0]) for p in positions)
+    true_farthest = max(
+        math.dist(to_start_frame(r.position, start_frame_heading(rows[0].orientation)), (0, 0, 0))
+        for r in rows
+    )
     error = math.dist(d, truth.displacement)
     segments = run["segments"]
-    sigma = None
-    if segments:
-        # The segment that spans the move: the longest.
-        move = max(segments, key=lambda s: s["end_s"] - s["start_s"])
-        sigma = math.hypot(*move["displacement_sigma_m"])
+    assert segments, "no move between two rests"
+    move = max(segments, key=lambda s: s["end_s"] - s["start_s"])  # the one that spans the move
+    sigma = math.hypot(*move["displacement_sigma_m"])
     print(
         f"recording: tracker {result['tracker']}, rate {state['rateHz']:.1f} Hz, "
         f"{state['samplesSent']} samples, playback late by {lateness * 1000:.0f} ms at most\n"
-        f"  path length {result['distance_m']:.3f} m (truth {truth.path_length:.3f} m, "
-        f"{(result['distance_m'] / truth.path_length - 1) * 100:+.1f} %)\n"
-        f"  peak height {peak_height:.3f} m (truth {truth.peak_height:.3f} m)\n"
         f"  displacement {[round(v, 3) for v in d]} m (truth "
-        f"{[round(v, 3) for v in truth.displacement]} m): horizontal error {horizontal:.3f} m, "
-        f"vertical {vertical:.3f} m, 1σ {sigma if sigma is None else round(sigma, 3)} m, "
-        f"{len(segments)} segments; the issue's endpoint target ({ENDPOINT_TARGET_M} m) "
-        f"{'met' if error <= ENDPOINT_TARGET_M else 'not met'}"
+        f"{[round(v, 3) for v in truth.displacement]} m): error {error:.3f} m, move 1σ "
+        f"{sigma:.3f} m, {len(segments)} segments, unresolved: {move.get('unresolved')}\n"
+        f"  farthest from the start {farthest:.3f} m (truth {true_farthest:.3f} m); path "
+        f"{result['distance_m']:.3f} m (truth {truth.path_length:.3f} m)"
     )
-    assert (
-        PATH_LENGTH_RANGE[0] * truth.path_length
-        <= result["distance_m"]
-        <= PATH_LENGTH_RANGE[1] * truth.path_length
+    assert error <= math.dist(truth.displacement, (0, 0, 0)) + ENDPOINT_SLACK_M
+    assert all(math.isfinite(v) and v > 0 for s in segments for v in s["displacement_sigma_m"]), (
+        "every σ finite and positive"
     )
-    low, high = PEAK_HEIGHT_RANGE
-    assert low * truth.peak_height <= peak_height <= high * truth.peak_height
-    assert vertical <= VERTICAL_TOLERANCE_M
-    assert horizontal <= HORIZONTAL_TOLERANCE_M
-    assert len(segments) >= 1, "no move between two rests"
-    assert sigma is not None and math.isfinite(sigma) and sigma > 0
-
+    move_error = math.dist(move["displacement_m"], truth.displacement)
+    assert move_error <= SIGMAS * sigma, "the move's error is within its stated uncertainty"
+    assert farthest <= true_farthest + REACH_M
     shown = page.get_by_test_id("trial-result")
     expect(shown).to_be_visible()
-    expect(shown.locator('[data-field="path-length"]')).to_have_text(
-        f"{result['distance_m']:.3f} m"
-    )
     expect(shown.locator('[data-field="displacement"]')).to_contain_text(f"z {d[2]:+.3f}")
     save_screenshot(page, "phone-recording-result.png")

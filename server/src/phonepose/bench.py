@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 
 from phonepose.canonical_csv import read_csv
+from phonepose.core import families, trackers
 from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
-from phonepose.core import trackers
 from phonepose.core.calibration import AccelerometerCalibration, CalibrationError, calibrate
 from phonepose.core.orientation import FusedOrientation
 from phonepose.core.quaternion import Array
@@ -392,14 +392,19 @@ def _evaluate_case(
 
 
 def run_seed(
-    seed: int, trajectories: Sequence[str], combinations: Sequence[Combination]
+    seed: int,
+    trajectories: Sequence[str],
+    combinations: Sequence[Combination],
+    hand_rests: bool = False,
 ) -> list[Case]:
-    """Every (trajectory, tracker, calibration) case of one seed (one phone)."""
+    """Every (trajectory, tracker, calibration) case of one seed (one phone). ``hand_rests``:
+    the rests drawn 0.5–2 s per seed (``core.families.hand_rests``), else as scripted."""
     phone = sim.draw_phone(seed)
     calibrations = _calibrations(seed, phone)
     cases: list[Case] = []
     for trajectory in trajectories:
-        recording = sim.simulate(trajectory, seed=seed, phone=phone)
+        variation = families.hand_rests(seed, trajectory) if hand_rests else None
+        recording = sim.simulate(trajectory, seed=seed, phone=phone, variation=variation)
         truth_sf = truth_in_start_frame(recording.truth)
         for tracker, calibration in combinations:
             result = replay(recording, tracker, calibration=calibrations[calibration])
@@ -423,16 +428,20 @@ def run_seed(
 
 
 def _run_seeds(
-    seeds: Sequence[int], trajectories: Sequence[str], combinations: Sequence[Combination]
+    seeds: Sequence[int],
+    trajectories: Sequence[str],
+    combinations: Sequence[Combination],
+    hand_rests: bool = False,
 ) -> list[Case]:
     """All seeds, in parallel when there are several; results in seed order."""
     workers = min(WORKERS, os.cpu_count() or 1, len(seeds))
     if workers <= 1:
-        return [c for seed in seeds for c in run_seed(seed, trajectories, combinations)]
+        return [c for seed in seeds for c in run_seed(seed, trajectories, combinations, hand_rests)]
     context = multiprocessing.get_context("spawn")  # no fork of a threaded parent
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        n = len(seeds)
         results = pool.map(
-            run_seed, seeds, [trajectories] * len(seeds), [combinations] * len(seeds)
+            run_seed, seeds, [trajectories] * n, [combinations] * n, [hand_rests] * n
         )
         return [c for cases in results for c in cases]
 
@@ -903,6 +912,7 @@ class AccuracyResult:
     thesis: dict[str, Any]
     window_investigation: list[dict[str, Any]]
     datasets: dict[str, Any] = field(default_factory=dict)
+    families: dict[str, Any] = field(default_factory=dict)
 
 
 def _requirements(
@@ -961,7 +971,7 @@ def run_accuracy(
     default = trackers.default_name()
     combinations = combinations_for(names, quick=quick)
     started = time.perf_counter()
-    cases = _run_seeds(seeds, trajectories, combinations)
+    cases = _run_seeds(seeds, trajectories, combinations, hand_rests=True)
     log.info(
         "simulated Monte-Carlo: %d replays in %.1f s", len(cases), time.perf_counter() - started
     )
@@ -1030,7 +1040,20 @@ def run_accuracy(
             "recordings": run_datasets(datasets, names),
         }
         log.info("real recordings in %.1f s", time.perf_counter() - started)
+    started = time.perf_counter()
+    result.families = _families(seeds, datasets if datasets is not None else None)
+    log.info("families and real recordings in %.1f s", time.perf_counter() - started)
     return result
+
+
+def _families(seeds: Sequence[int], datasets: Path | None) -> dict[str, Any]:
+    """Every family of motion and real recording: the default beside standing still, the
+    thesis and VQF (``bench_families``)."""
+    from phonepose import bench_families  # it builds on this module's metrics
+
+    trials = bench_families.run(seeds, datasets if datasets and datasets.is_dir() else None)
+    headers, rows = bench_families.table(trials)
+    return {"headers": headers, "rows": rows, **bench_families.report(trials)}
 
 
 def _simulated_rows(
@@ -1305,8 +1328,40 @@ def human_report(result: AccuracyResult) -> str:
     ]
     for title, body in zip(sections[::2], sections[1::2], strict=True):
         parts += [title, body, ""] if body else [title]
-    parts += ["Requirements", *_verdict_lines(result)]
+    if result.families:
+        parts += [
+            "Families of motion (fresh seeds, rests 0.5–3 s, browser grade unless said) and "
+            "real recordings: the default beside standing still, the thesis and VQF",
+            text_table(result.families["headers"], result.families["rows"]),
+            "",
+        ]
+    parts += ["Requirements", *_verdict_lines(result), *_family_verdicts(result)]
     return "\n".join(parts) + "\n"
+
+
+def _family_verdicts(result: AccuracyResult) -> list[str]:
+    """PASS/FAIL per family or recording and criterion (position, σ, rests, tilt)."""
+    if not result.families:
+        return []
+    headers = result.families["headers"]
+    lines: list[str] = []
+    for row in result.families["rows"]:
+        cells = dict(zip(headers, row, strict=True))
+        for criterion, column in (
+            ("position ≤ standing still", "position"),
+            ("1σ 60–75 %, 2σ ≥ 90 %", "coverage"),
+            ("tilt ≤ 1.1× VQF (live, run)", "tilt"),
+        ):
+            verdict = cells[column]
+            if verdict in ("PASS", "FAIL"):
+                lines.append(f"{verdict}  {cells['source']}: {criterion}")
+        lost = cells["rests lost"].split(" of ")
+        if lost[1] != "0":
+            verdict = "PASS" if lost[0] == "0" else "FAIL"
+            lines.append(
+                f"{verdict}  {cells['source']}: no rest of 0.8 s lost ({cells['rests lost']})"
+            )
+    return lines
 
 
 def window_explanation(variants: Sequence[dict[str, Any]]) -> str:

@@ -77,6 +77,17 @@ def short_rests(rng: np.random.Generator, limits: tuple[float, float]) -> dict[s
     }
 
 
+def hand_rests(seed: int, trajectory: str) -> sim.Variation:
+    """The accuracy table's rests: before, between and after the moves, each drawn from
+    :data:`SHORT_REST_RANGE` per (seed, trajectory), the rest as scripted."""
+    index = sim.ALL_TRAJECTORIES.index(trajectory)
+    rng = np.random.default_rng([seed, _FAMILY_KEY, len(FAMILIES), index])
+    before, between, after = rng.uniform(*SHORT_REST_RANGE, size=3)
+    return sim.Variation(
+        rest_before=float(before), rest_between=float(between), rest_after=float(after)
+    )
+
+
 def draw(family: str, seed: int) -> Draw:
     """The member ``seed`` of a family (see :data:`FAMILIES`)."""
     if family not in FAMILIES:
