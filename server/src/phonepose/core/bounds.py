@@ -10,9 +10,11 @@ axis), and the integrated displacement Δ with its covariance Σ is combined wit
     Δ̂ = R² (R² + σ²)⁻¹ Δ,   σ̂² = R² σ² / (R² + σ²)   (per axis; the posterior of a
                                                       Gaussian prior and a Gaussian estimate)
 
-so a move the sensors know well (σ of a few cm) keeps its displacement to within a few
+so a move the sensors know well (σ of a few cm) would keep its displacement to within a few
 tenths of a per cent, and one they cannot tell (σ of metres) is held at its rest, with σ̂
-close to ``reach``: bounded, and honest about it.
+close to ``reach``: bounded, and honest about it. The prior decides which: a move it would
+pull by more than ``1 − resolved_weight`` is unresolved, one it would pull less is kept as
+the smoother solved it (the prior's pull would only bias a long, well-measured move).
 
 - A solved move (between two confirmed rests) uses the smoother's own covariance. Horizontal
   errors are taken as isotropic (the heading's error turns them): both horizontal axes get the
@@ -51,6 +53,7 @@ class BoundSettings:
     resolved_weight: float = 0.8  # –, a resolved move keeps at least this share (σ ≤ reach / 2)
     sigma_floor: float = 0.001  # m, the smallest σ reported on any axis
     heading_drift: float = 0.0087  # rad/s (0.5 °/s), a 6D filter's heading drift with no rest
+    reckoning_turn_error: float = 0.1  # m / (rad · s²), dead reckoning per rad of tilt turned
     # The smoother's covariance is scaled by smoother_scale², and what its model leaves out,
     # which grows with how much the phone turned, is added: (tilt_turn_error · θ_tilt · T²)²
     # + (yaw_turn_error · θ_yaw · T)² per axis, θ the angle turned about horizontal and
@@ -98,6 +101,7 @@ def dead_reckoning_weight(
     *,
     since_start: Array | None = None,
     distance: Array | None = None,
+    tilt_turned: Array | None = None,
 ) -> Array:
     """The prior's weight on a position integrated ``elapsed`` s from a rest (0 after
     ``hold_after``). With ``since_start`` (s since the trial's first sample) and ``distance``
@@ -107,6 +111,11 @@ def dead_reckoning_weight(
     variance = np.square(settings.drift_growth * np.square(elapsed))
     if since_start is not None and distance is not None:
         variance = variance + np.square(settings.heading_drift * since_start * distance)
+    if tilt_turned is not None:
+        # Turning leans the running filter's tilt and leaks gravity into the integral.
+        variance = variance + np.square(
+            settings.reckoning_turn_error * tilt_turned * np.square(elapsed)
+        )
     weight = prior_weight(np.sqrt(variance), settings.reach)
     return np.where(elapsed <= settings.hold_after, weight, 0.0)
 
@@ -152,12 +161,12 @@ def bound_move(
     if reason is not None:
         held = np.full(3, settings.reach)
         return MoveBound(np.zeros(3), np.diag(held * held), reason)
-    # Posterior σ² = w σ² per axis; the correlations of the estimate scale with the weights.
-    symmetric = 0.5 * (covariance + covariance.T)
-    scaled = symmetric * np.outer(weight, weight)
-    variances = np.maximum(weight * sigma * sigma, settings.sigma_floor**2)
-    scaled[np.diag_indices(3)] = variances
-    return MoveBound(weight, scaled, None)
+    # Resolved: the estimate as the smoother gave it (the prior only decides; pulling a 1 m
+    # move of σ 5 cm toward the rest would bias it by 1 cm), every σ at least the floor.
+    floored = 0.5 * (covariance + covariance.T)
+    diagonal = np.diag_indices(3)
+    floored[diagonal] = np.maximum(floored[diagonal], settings.sigma_floor**2)
+    return MoveBound(np.ones(3), floored, None)
 
 
 def held_note(elapsed: float, settings: BoundSettings, *, rested: bool) -> str | None:

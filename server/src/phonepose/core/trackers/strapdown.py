@@ -94,6 +94,7 @@ class _Tail:
     velocity: Array  # m/s, at row done − 1 (as integrated, before any bound)
     position: Array  # m, relative to base, at row done − 1 (as integrated)
     since: float = 0.0  # s, time of the rest's last sample: the bound's clock starts there
+    turned: float = 0.0  # rad, turned about horizontal axes since then, at row done − 1
 
 
 @dataclass(frozen=True)
@@ -427,6 +428,18 @@ class StrapdownTracker(Tracker):
         else:
             corrections.append(self._correction_from(fresh))
         return Update(poses=Poses.empty(), corrections=tuple(corrections), segments=tuple(segments))
+
+    def _tilt_steps(self, start: int, stop: int) -> Array:
+        """rad, the angle turned about horizontal world axes in each interval k−1 → k of
+        samples [start, stop) (the running filter's orientation, the gyro less its bias)."""
+        rows = slice(start, stop)
+        rate = np.einsum(
+            "nij,nj->ni", self._rotation[rows], self._gyroscope[rows] - self._gyroscope_bias[rows]
+        )
+        steps = np.diff(self._t[max(start - 1, 0) : stop])
+        if start == 0:
+            steps = np.concatenate([[0.0], steps])
+        return np.asarray(np.linalg.norm(rate[:, :2], axis=1) * steps)
 
     def _view(self, n: int) -> None:
         """Every per-sample array as its first ``n`` rows (n ≤ the samples stored)."""
@@ -983,8 +996,26 @@ class StrapdownTracker(Tracker):
             farthest=float(np.max(np.linalg.norm(relative, axis=1))),
             settings=bounds,
         )
-        self._position[rows] = base + bound.weight * relative
-        self._velocity[rows] = bound.weight * velocity
+        if bound.unresolved is None:
+            self._position[rows] = base + relative
+            self._velocity[rows] = velocity
+            return bound.covariance, None
+        # Unresolved: the causal dead reckoning from the rest before, weighed as a move in
+        # progress is (good for seconds, then held), not the solve that could not be trusted.
+        t = self._t[rows]
+        window = int(np.searchsorted(self._t, t[0] - self.settings.offset_window, side="left"))
+        offset = self._offset(window, first + 1)
+        reckoned, travelled = integrate(t, self._force_world[rows] - GRAVITY * UP - offset)
+        turned = np.cumsum(self._tilt_steps(first, last + 1))
+        weight = dead_reckoning_weight(
+            t - t[0],
+            bounds,
+            since_start=t - self._t[0],
+            distance=np.linalg.norm(travelled, axis=1),
+            tilt_turned=turned - turned[0],
+        )[:, None]
+        self._position[rows] = base + weight * travelled
+        self._velocity[rows] = weight * reckoned
         return bound.covariance, bound.unresolved
 
     def _tail(self) -> int:
@@ -1072,14 +1103,17 @@ class StrapdownTracker(Tracker):
         else:
             # Dead reckoning weighed against the hand's reach (``core.bounds``): the running
             # sums stay as integrated, only what is reported is bounded.
+            turned = state.turned + np.cumsum(self._tilt_steps(done, n))
             weight = dead_reckoning_weight(
                 t[1:] - state.since,
                 bounds,
                 since_start=t[1:] - self._t[0],
                 distance=np.linalg.norm(position[1:], axis=1),
+                tilt_turned=turned,
             )[:, None]
             self._velocity[done:n] = weight * velocity[1:]
             self._position[done:n] = state.base + weight * position[1:]
+            state.turned = float(turned[-1])
         if state.turn is not None:
             self._orientation_final[done:n] = _turned(state.turn, self._orientation_world[done:n])
         state.velocity, state.position, state.done = velocity[-1], position[-1], n
