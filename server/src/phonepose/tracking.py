@@ -165,6 +165,8 @@ class TrialTracking:
         self.times: list[np.ndarray] = []  # sample times of every batch
         self.measurements: list[dict[str, Any]] = []
         self.position: list[float] | None = None  # of the last pose sent
+        self.note: str | None = None  # what the tracker said of the newest position
+        self.notes: list[str] = []  # the last word of each stretch it held or doubted
 
     def all_times(self) -> np.ndarray:
         if len(self.times) > 1:
@@ -192,9 +194,10 @@ class TrialTracking:
             return Output(events=left, failed=f"{type(error).__name__}: {error}")
         self.times.append(samples.t)
         out = Output()
+        self._noted(update.note)
         poses = self.start_frame.poses(update.poses)
         if seq is not None and len(poses):
-            out.pose = self._pose(seq, samples, poses, rate_hz, received_ms)
+            out.pose = self._pose(seq, samples, poses, rate_hz, received_ms, update.note)
         elif len(poses):
             self.position = poses.position[-1].tolist()
         out.events = left + self._revisions(update)
@@ -249,8 +252,21 @@ class TrialTracking:
             out.append(message)
         return out
 
+    def _noted(self, note: str | None) -> None:
+        """Keep the last sentence of each stretch the position was held or uncertain (a
+        stretch ends at a rest, where the note goes back to None)."""
+        if self.note is not None and note is None:
+            self.notes.append(self.note)
+        self.note = note
+
     def _pose(
-        self, seq: int, samples: Samples, poses: Poses, rate_hz: float, received_ms: float
+        self,
+        seq: int,
+        samples: Samples,
+        poses: Poses,
+        rate_hz: float,
+        received_ms: float,
+        note: str | None,
     ) -> str:
         n = len(poses)
         # Gravity-free acceleration in the start frame, for the plots (raw readings).
@@ -298,6 +314,7 @@ class TrialTracking:
                 },
                 "rate_hz": round(rate_hz, 2),
                 "server_ms": received_ms,
+                "note": note,
             }
         )
 
@@ -367,6 +384,7 @@ class TrialTracking:
             "measurements": self.measurements,
             "truth": truth,
             "error_m": None if error is None else round(error, 5),
+            "notes": [*self.notes, *([self.note] if self.note is not None else [])],
             "point": self.spec.point,
             "lever_arm_m": self.spec.lever_arm,
         }

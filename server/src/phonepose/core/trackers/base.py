@@ -93,6 +93,9 @@ class Update:
     poses: Poses
     corrections: tuple[Correction, ...] = ()
     segments: tuple[Segment, ...] = ()
+    # What the position of the last pose is worth, when the tracker bounds or holds it
+    # ("position held: no rest for 14 s"), or None while it is trusted.
+    note: str | None = None
 
 
 class Tracker(ABC):

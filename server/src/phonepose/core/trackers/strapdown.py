@@ -33,6 +33,7 @@ from phonepose.core.bounds import (
     BoundSettings,
     bound_move,
     dead_reckoning_weight,
+    held_note,
     turn_variance,
 )
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
@@ -373,6 +374,7 @@ class StrapdownTracker(Tracker):
             poses=self._poses(samples, n_before),
             corrections=tuple(corrections),
             segments=tuple(segments),
+            note=self._note(),
         )
 
     def track(self, samples: Samples) -> Update:
@@ -389,7 +391,7 @@ class StrapdownTracker(Tracker):
             self._pending.append((self._n, self._candidate_list or [], self._by_start))
             self._tracked_from = n_before
         self._tail()
-        return Update(poses=self._poses(samples, n_before))
+        return Update(poses=self._poses(samples, n_before), note=self._note())
 
     @property
     def revision_due(self) -> bool:
@@ -427,6 +429,18 @@ class StrapdownTracker(Tracker):
         else:
             corrections.append(self._correction_from(fresh))
         return Update(poses=Poses.empty(), corrections=tuple(corrections), segments=tuple(segments))
+
+    def _note(self) -> str | None:
+        """What the newest position is worth (``core.bounds.held_note``), with bounds."""
+        bounds = self.settings.bounds
+        if bounds is None or self._n == 0:
+            return None
+        if not self._accepted:
+            return held_note(0.0, bounds, rested=False)
+        state = self._tail_state
+        if state is None or state.turn is None:  # the last rest goes on
+            return None
+        return held_note(float(self._t[self._n - 1]) - state.since, bounds, rested=True)
 
     def _view(self, n: int) -> None:
         """Every per-sample array as its first ``n`` rows (n ≤ the samples stored)."""
