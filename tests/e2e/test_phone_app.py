@@ -391,6 +391,126 @@ def test_tape_measure_gives_one_reading_per_move(
     assert len(page_state(page)["measurements"]) == len(moves)
 
 
+# A wave with no rest in it: the phone swings along x and y at WAVE_ACCELERATION and turns about
+# z, never still for WAVE_S. The tracker's bounds (core/bounds.py) doubt a position 3 s after a
+# rest and hold it after 8 s; a 12 s wave leaves 4 s of margin for the held note. Its integral
+# drifts about 6 m from the rest, beyond the 3 m a hand's move may go: no reading then, whatever
+# the rounding of the readings (and a 12 s move's σ is beyond "too uncertain" too).
+WAVE_S = 12.0  # s
+WAVE_ACCELERATION = 3.0  # m/s², peak along x (0.6 of it along y)
+WAVE_HZ = 1.0  # Hz along x (0.7 of it along y)
+WAVE_TURN = 1.5  # rad/s, peak turn rate about z (0.5 Hz)
+OBSERVE_EVERY_S = 0.5  # s between looks at the pages during the wave
+HELD = "position held: no rest for"
+
+
+def wave(t: float) -> MotionState:
+    """Face up, swinging and turning about z: no rest anywhere in it."""
+    ax = WAVE_ACCELERATION * math.sin(2 * math.pi * WAVE_HZ * t)
+    ay = 0.6 * WAVE_ACCELERATION * math.sin(2 * math.pi * 0.7 * WAVE_HZ * t)
+    # The turn runs a quarter of a swing (0.25 s) out of step with it: the two never pass zero
+    # together, so the reading held while the test looks at the pages (a few tenths of a second)
+    # is never one of a phone at rest.
+    rate = WAVE_TURN * math.sin(math.pi * t + math.pi / 4)  # rad/s
+    yaw = WAVE_TURN / math.pi * (math.cos(math.pi / 4) - math.cos(math.pi * t + math.pi / 4))
+    return MotionState(
+        orientation=axis_angle((0.0, 0.0, 1.0), yaw),
+        gyroscope=(0.0, 0.0, rate),
+        accelerometer=(ax, ay, GRAVITY),
+        linear_acceleration=(ax, ay, 0.0),
+    )
+
+
+def wave_from(offset: float) -> Callable[[float], MotionState]:
+    """The wave from ``offset`` s into it on: each stretch goes on where the last one stopped."""
+    return lambda t: wave(offset + t)
+
+
+def test_a_wave_without_rest_is_said_held_on_phone_and_viewer_and_gives_no_reading(
+    server: Server, phone_context: BrowserContext, browser: Browser, console_errors: ConsoleErrors
+) -> None:
+    viewer_context = browser.new_context(viewport={"width": 1100, "height": 700})
+    viewer = viewer_context.new_page()
+    console_errors.watch(viewer, "viewer")
+    viewer.goto(f"{server.url}/")
+    page, script = open_app(phone_context, f"{server.url}/phone/", console_errors)
+    page.get_by_test_id("tab-measure").click()
+    page.get_by_test_id("measure").click()
+    wait_for_acks(page, script)
+    device_id = page_state(page)["deviceId"]
+    viewer.locator(f'[data-phone-id="{device_id}"]').click()
+    script.hold(REST_BEFORE_S)
+    assert page_state(page)["note"] is None  # at a rest the position is trusted
+    expect(page.get_by_test_id("measure-note")).to_be_hidden()
+
+    seen: dict[str, list[str]] = {"phone": [], "viewer": [], "viewer-panel": []}
+    screenshots: list[str] = []
+
+    def look() -> None:
+        note = page_state(page)["note"]
+        if note is not None:
+            seen["phone"].append(note)
+            expect(page.get_by_test_id("measure-note")).to_be_visible()
+        viewer_note = viewer.evaluate("() => window.__phonepose.note")
+        if viewer_note is not None:
+            seen["viewer"].append(viewer_note)
+            seen["viewer-panel"].append(viewer.get_by_test_id("pose-note").inner_text())
+        if note is not None and note.startswith(HELD) and not screenshots:
+            expect(page.get_by_test_id("measure-note")).to_contain_text("Position held")
+            expect(viewer.get_by_test_id("scene-note")).to_contain_text("Position held")
+            screenshots.append(str(save_screenshot(page, "phone-wave-held.png")))
+            save_screenshot(viewer, "viewer-wave-held.png")
+
+    began = time.monotonic()
+    while (elapsed := time.monotonic() - began) < WAVE_S:
+        script.run(min(OBSERVE_EVERY_S, WAVE_S - elapsed), wave_from(elapsed))
+        look()
+    print(f"notes seen: phone {sorted(set(seen['phone']))}, viewer {sorted(set(seen['viewer']))}")
+    assert any(note.startswith(HELD) for note in seen["phone"]), seen["phone"]
+    assert any(note.startswith(HELD) for note in seen["viewer"]), seen["viewer"]
+    assert any(text.startswith("Position held: no rest for") for text in seen["viewer-panel"])
+    assert screenshots, "no look at the pages while the position was held"
+    assert viewer.evaluate("() => window.__phonepose.uncertainPoints") > 0
+
+    # The rest after the wave ends the move: a measurement with a sentence instead of a number.
+    script.hold_until(lambda: len(page_state(page)["measurements"]) >= 1, 15.0, "the move's end")
+    script.hold_until(lambda: page_state(page)["note"] is None, 5.0, "the note to clear")
+    measurement = page_state(page)["lastMeasurement"]
+    print(f"measurement: {measurement}")
+    why = measurement.get("unresolved")
+    assert isinstance(why, str) and why, measurement
+    expect(page.get_by_test_id("measure-note")).to_be_hidden()
+    expect(page.get_by_test_id("measurement-value")).to_have_text("No reading")
+    expect(page.get_by_test_id("measurement-sigma")).to_have_text("")
+    expect(page.get_by_test_id("measurement-unresolved")).to_have_text(
+        why[0].upper() + why[1:] + ("" if why.endswith(".") else ".")
+    )
+    item = page.get_by_test_id("measurement-item")
+    expect(item).to_have_count(1)
+    expect(item).to_have_attribute("data-unresolved", "true")
+    expect(item).to_contain_text("No reading: ")
+    assert "±" not in item.inner_text()
+    listed = viewer.get_by_test_id("viewer-measurement")
+    expect(listed).to_have_count(1)
+    expect(listed).to_contain_text("No reading: ")
+    expect(viewer.get_by_test_id("scene-note")).to_be_hidden()
+    viewer.get_by_test_id("measurements").scroll_into_view_if_needed()
+    save_screenshot(viewer, "viewer-wave-unresolved.png")
+    save_screenshot(page, "phone-wave-unresolved.png")
+
+    # The session's result lists the held stretch.
+    page.get_by_test_id("measure-stop").click()
+    wait_all_acked(page, script)
+    wait_for(lambda: page_state(page)["lastResult"] is not None, STOP_TIMEOUT, "the result")
+    notes = page_state(page)["lastResult"]["notes"]
+    assert any(note.startswith(HELD) for note in notes), notes
+    expect(
+        page.get_by_test_id("measure-notes").get_by_test_id("result-note").first
+    ).to_contain_text("no rest")
+    save_screenshot(page, "phone-wave-stopped.png")
+    viewer_context.close()
+
+
 def test_hidden_page_is_marked_in_the_trial(
     server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors
 ) -> None:

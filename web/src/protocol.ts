@@ -188,6 +188,11 @@ export interface Measurement {
   displacement_m: Vector3;
   displacement_sigma_m: Vector3 | null;
   path_length_m: number;
+  /**
+   * Why the move has no reading (too long without a rest, too fast, too far, too uncertain): the
+   * position was held, distance_m is 0 with σ the hand's reach, and a page shows this instead.
+   */
+  unresolved?: string;
 }
 
 export interface MeasurementMessage extends Measurement {
@@ -219,6 +224,8 @@ export interface TrialResult {
   error_m: number | null;
   /** What the positions are of (absent from older servers: the accelerometer). */
   point?: TrackedPoint;
+  /** The pose note that ended each held or uncertain stretch (absent from older servers). */
+  notes?: string[];
 }
 
 /** First message on /ws/viewer. */
@@ -318,6 +325,11 @@ export interface PoseMessage {
   /** ms, server wall clock (epoch) when the batch arrived. */
   server_ms: number;
   series?: PoseSeries;
+  /**
+   * What p is worth when the tracker bounds it ("position held: no rest for 14 s"); null while
+   * it is trusted, and from older servers, which do not send the key.
+   */
+  note: string | null;
 }
 
 export interface PongMessage {
@@ -548,7 +560,14 @@ function measurement(value: unknown): Measurement {
         ? null
         : (numbers(sigma, 3, "displacement_sigma_m") as Vector3),
     path_length_m: finite(value, "path_length_m"),
+    ...optionalString(value, "unresolved", "unresolved"),
   };
+}
+
+/** `{[name]: value}` when data[key] is a string, `{}` when it is absent or null. */
+function optionalString<K extends string>(data: JsonObject, key: string, name: K): { [P in K]?: string } {
+  const value = nullableString(data, key);
+  return value === null ? {} : ({ [name]: value } as { [P in K]?: string });
 }
 
 function truth(value: unknown): TrialTruth | null {
@@ -572,6 +591,7 @@ function trialResult(value: unknown): TrialResult {
     truth: truth(value["truth"]),
     error_m: nullableFinite(value, "error_m"),
     ...(trackedPoint(value) ? { point: trackedPoint(value) } : {}),
+    ...(value["notes"] === undefined || value["notes"] === null ? {} : { notes: stringList(value, "notes") }),
   };
 }
 
@@ -688,6 +708,7 @@ function check(data: JsonObject): ServerMessage {
         path: pathPoints(data["path"]),
         rate_hz: finite(data, "rate_hz"),
         server_ms: finite(data, "server_ms"),
+        note: nullableString(data, "note"),
       };
       if (data["series"] !== undefined && data["series"] !== null) {
         message.series = series(data["series"]);

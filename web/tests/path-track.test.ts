@@ -25,7 +25,7 @@ describe("PathTrack", () => {
 describe("ViewerStore", () => {
   const pose = (phone: string, trial: string, t: number): PoseMessage => ({
     type: "pose", phone_id: phone, trial_id: trial, tracker: "seed", seq: 0, t, q: [1, 0, 0, 0],
-    p: [t, 0, 0], v: [0, 0, 0], rest: false, path: [[t, t, 0, 0]], rate_hz: 60, server_ms: 0,
+    p: [t, 0, 0], v: [0, 0, 0], rest: false, path: [[t, t, 0, 0]], rate_hz: 60, server_ms: 0, note: null,
   });
   const info = (phone_id: string, connected: boolean) => ({
     phone_id, label: "", user_agent: "", connected, trial_id: null, tracker: null, rate_hz: null, samples: 0,

@@ -6,6 +6,7 @@ const pose = {
   type: "pose", phone_id: "p1", trial_id: "T1", tracker: "seed", seq: 3, t: 12.5,
   q: [1, 0, 0, 0], p: [0.1, 0.2, 0.3], v: [0, 0, 0], rest: true,
   path: [[12.484, 0.1, 0.2, 0.3], [12.5, 0.1, 0.2, 0.3]], rate_hz: 60, server_ms: 1_700_000_000_000,
+  note: null,
 };
 
 describe("parseServerMessage", () => {
@@ -53,6 +54,55 @@ describe("parseServerMessage", () => {
     const result = parseServerMessage(text);
     expect(result.ok).toBe(false);
     if (!result.ok) expect(result.error.length).toBeGreaterThan(5);
+  });
+});
+
+describe("pose notes and unresolved measurements", () => {
+  const measurement = {
+    type: "measurement", phone_id: "p1", trial_id: "T1", index: 0, t_start: 1, t_end: 36,
+    distance_m: 0, distance_sigma_m: 0.5, displacement_m: [0, 0, 0], displacement_sigma_m: [0.5, 0.5, 0.5],
+    path_length_m: 0,
+  };
+
+  it("reads a pose's note, and takes a pose without one (an older server) as trusted", () => {
+    const { note: _, ...older } = pose;
+    const withNote = parseServerMessage(JSON.stringify({ ...pose, note: "position held: no rest for 14 s" }));
+    const without = parseServerMessage(JSON.stringify(older));
+    expect(withNote.ok && withNote.message.type === "pose" && withNote.message.note).toBe(
+      "position held: no rest for 14 s",
+    );
+    expect(without.ok && without.message.type === "pose" && without.message.note).toBe(null);
+    expect(parseServerMessage(JSON.stringify({ ...pose, note: 3 })).ok).toBe(false);
+  });
+
+  it("keeps a measurement's unresolved sentence, and leaves it out when there is none", () => {
+    const why = "the move lasted 35 s without a rest: longer than 30 s, the sensors cannot tell where it went";
+    expect(parseServerMessage(JSON.stringify({ ...measurement, unresolved: why }))).toEqual({
+      ok: true,
+      message: { ...measurement, unresolved: why },
+    });
+    const plain = parseServerMessage(JSON.stringify(measurement));
+    expect(plain.ok && "unresolved" in plain.message).toBe(false);
+  });
+
+  it("reads a result's notes and its unresolved measurements", () => {
+    const { type: _, phone_id: __, ...move } = measurement;
+    const result = {
+      tracker: "strapdown", distance_m: 0, displacement_m: [0, 0, 0], duration_s: 40,
+      measurements: [{ ...move, unresolved: "too far" }], truth: null, error_m: null,
+      notes: ["position held: no rest for 14 s"],
+    };
+    const parsed = parseServerMessage(
+      JSON.stringify({ type: "trial_stopped", trial_id: "T1", samples: 10, duration_s: 40, result }),
+    );
+    expect(parsed.ok).toBe(true);
+    if (!parsed.ok || parsed.message.type !== "trial_stopped") return;
+    expect(parsed.message.result?.notes).toEqual(["position held: no rest for 14 s"]);
+    expect(parsed.message.result?.measurements[0]?.unresolved).toBe("too far");
+    const bad = parseServerMessage(
+      JSON.stringify({ type: "trial_stopped", trial_id: "T1", samples: 10, duration_s: 40, result: { ...result, notes: [1] } }),
+    );
+    expect(bad.ok).toBe(false);
   });
 });
 

@@ -71,6 +71,31 @@ describe("ViewerConnection messages", () => {
     expect(track.count).toBe(3);
   });
 
+  it("marks the points of a pose with a note uncertain, and keeps them so through a correction", () => {
+    const store = new ViewerStore();
+    const connection = new ViewerConnection(store);
+    connection.receive(pose(1, { note: null }));
+    connection.receive(pose(2, { note: "position held: no rest for 14 s" }));
+    connection.receive(pose(3)); // an older server: no note, trusted
+    const track = store.tracks.get("P")!;
+    expect(Array.from(track.uncertain.slice(0, track.count))).toEqual([0, 0, 1, 1, 0, 0]);
+    expect(track.uncertainCount).toBe(2);
+    connection.receive(JSON.stringify({ type: "correction", phone_id: "P", trial_id: "T", tracker: "s", from_t: 1.5, path: [[1.5, 1.5, 0, 0], [2, 2, 0, 0], [2.5, 2, 0, 0], [3, 2, 0, 0]] }));
+    expect(Array.from(track.uncertain.slice(0, track.count))).toEqual([0, 0, 1, 1, 0, 0]);
+    expect(Array.from(track.corrected.slice(0, track.count))).toEqual([0, 0, 1, 1, 1, 1]);
+  });
+
+  it("keeps the sentence of an unresolved measurement", () => {
+    const store = new ViewerStore();
+    const connection = new ViewerConnection(store);
+    connection.receive(pose(1));
+    const move = { type: "measurement", phone_id: "P", trial_id: "T", index: 0, t_start: 0, t_end: 1, distance_m: 0, distance_sigma_m: 0.5, displacement_m: [0, 0, 0], path_length_m: 0 };
+    connection.receive(JSON.stringify({ ...move, unresolved: "too far" }));
+    connection.receive(JSON.stringify({ ...move, index: 1 }));
+    const kept = store.live.get("P")!.measurements;
+    expect(kept.map((m) => m.unresolved)).toEqual(["too far", undefined]);
+  });
+
   it("keeps the pair code of the welcome", () => {
     const store = new ViewerStore();
     const connection = new ViewerConnection(store);

@@ -20,6 +20,7 @@ import {
   type TrialTruth,
   type Vector3,
 } from "../protocol";
+import { readingLine, readingText, sentence } from "../readings";
 import { BacklogStore, MemoryBacklogBackend } from "./backlog";
 import { IndexedDbBacklogBackend } from "./backlog-idb";
 import {
@@ -77,7 +78,17 @@ export interface PhonePageState {
   /** devicemotion events received since Start (empty ones too). */
   eventsSeen: number;
   /** The server's latest pose for this phone (start frame, m). */
-  lastPose: { seq: number; t: number; q: Quaternion; p: Vector3; v: Vector3; rest: boolean } | null;
+  lastPose: {
+    seq: number;
+    t: number;
+    q: Quaternion;
+    p: Vector3;
+    v: Vector3;
+    rest: boolean;
+    note: string | null;
+  } | null;
+  /** What the tracker says of the position of the trial being recorded ("position held: …"), or null. */
+  note: string | null;
   problem: Problem | null;
   recording: boolean;
   accelerationSign: 1 | -1 | null;
@@ -127,6 +138,9 @@ const ui = {
   truthValueLabel: element("truth-value-label"),
   truthValue: element<HTMLInputElement>("truth-value"),
   trialResult: element("trial-result"),
+  trialNote: element("trial-note"),
+  measureNote: element("measure-note"),
+  measurementUnresolved: element("measurement-unresolved"),
   measurement: element("measurement"),
   measurementValue: element("measurement-value"),
   measurementSigma: element("measurement-sigma"),
@@ -134,6 +148,7 @@ const ui = {
   measureStart: element<HTMLButtonElement>("measure"),
   measureStop: element<HTMLButtonElement>("measure-stop"),
   history: element("measurement-history"),
+  measureNotes: element("measure-notes"),
   calibrationCurrent: element("calibration-current"),
   useCalibration: element<HTMLInputElement>("use-calibration"),
   calibrate: element<HTMLButtonElement>("calibrate"),
@@ -204,6 +219,7 @@ const state: PhonePageState = {
   rateWarning: null,
   eventsSeen: 0,
   lastPose: null,
+  note: null,
   problem: null,
   recording: false,
   accelerationSign: null,
@@ -668,7 +684,9 @@ function syncState(): void {
   state.lastPose =
     pose === null
       ? null
-      : { seq: pose.seq, t: pose.t, q: pose.q, p: pose.p, v: pose.v, rest: pose.rest };
+      : { seq: pose.seq, t: pose.t, q: pose.q, p: pose.p, v: pose.v, rest: pose.rest, note: pose.note };
+  // A note is of the trial being recorded: the last pose of a finished trial says nothing now.
+  state.note = state.recording && pose !== null && pose.trial_id === session.trialId ? pose.note : null;
   const error = session.lastError;
   state.lastError = error === null ? null : { ...error };
   if (session.protocolRefused) state.problem = "protocol_version";
@@ -742,6 +760,7 @@ function renderTrial(): void {
   ui.trialName.disabled = state.recording;
   ui.truthKind.disabled = state.recording;
   ui.truthValue.disabled = state.recording;
+  showNote(ui.trialNote, recordingTrial ? state.note : null);
   const stopped = session.stopped;
   const showResult = stopped !== null && stopped.kind === "trial" && !state.recording;
   ui.trialResult.hidden = !showResult && !recordingTrial;
@@ -784,6 +803,9 @@ function resultRows(stopped: StoppedTrial): HTMLElement[] {
     if (result.error_m !== null) rows.push(["Error", metres(result.error_m)]);
     rows.push(["Samples", String(stopped.samples)]);
   }
+  result?.measurements.forEach((move, index) => {
+    rows.push([`Move ${index + 1}`, readingLine(move)]);
+  });
   rows.push(["Trial", stopped.trialId]);
   const heading = document.createElement("h3");
   heading.textContent = "Result";
@@ -797,7 +819,29 @@ function resultRows(stopped: StoppedTrial): HTMLElement[] {
     detail.dataset["field"] = name.toLowerCase().replace(/ /g, "-");
     list.append(term, detail);
   }
-  return [heading, list];
+  const notes = result?.notes ?? [];
+  return notes.length === 0 ? [heading, list] : [heading, list, notesList(notes, "result-notes")];
+}
+
+/** Where the tracker held or doubted the position in a finished trial: its numbers are worth that much. */
+function notesList(notes: readonly string[], testId: string): HTMLUListElement {
+  const noted = document.createElement("ul");
+  noted.className = "notes";
+  noted.dataset["testid"] = testId;
+  for (const note of notes) {
+    const item = document.createElement("li");
+    item.dataset["testid"] = "result-note";
+    item.textContent = sentence(note);
+    noted.append(item);
+  }
+  return noted;
+}
+
+/** The tracker's word on the live position, or nothing while it is trusted. */
+function showNote(line: HTMLElement, note: string | null): void {
+  const text = note === null ? "" : sentence(note);
+  line.hidden = text === "";
+  if (line.textContent !== text) line.textContent = text;
 }
 
 function renderMeasure(): void {
@@ -806,16 +850,27 @@ function renderMeasure(): void {
   ui.measureStop.disabled = !measuring;
   const last = session.measurements[session.measurements.length - 1];
   const own = state.recordingKind === "measure" || session.stopped?.kind === "measure";
-  if (last && own) {
-    ui.measurementValue.textContent = `${last.distance_m.toFixed(3)} m`;
-    ui.measurementSigma.textContent =
-      last.distance_sigma_m === null ? "" : `± ${last.distance_sigma_m.toFixed(3)} m (1σ)`;
+  const reading = last && own ? readingText(last) : null;
+  if (last && own && reading !== null && reading.unresolved !== null) {
+    // No number, no ±: the sentence says why the move has none.
+    ui.measurementValue.textContent = "No reading";
+    ui.measurementSigma.textContent = "";
+    ui.measurementUnresolved.textContent = reading.unresolved;
+    ui.measurement.dataset["distance"] = "";
+  } else if (last && own && reading !== null) {
+    ui.measurementValue.textContent = reading.value;
+    ui.measurementSigma.textContent = reading.sigma === "" ? "" : `${reading.sigma} (1σ)`;
+    ui.measurementUnresolved.textContent = "";
     ui.measurement.dataset["distance"] = String(last.distance_m);
   } else {
     ui.measurementValue.textContent = "–";
     ui.measurementSigma.textContent = "";
+    ui.measurementUnresolved.textContent = "";
     ui.measurement.dataset["distance"] = "";
   }
+  ui.measurementUnresolved.hidden = ui.measurementUnresolved.textContent === "";
+  ui.measurement.dataset["unresolved"] = String(reading?.unresolved != null);
+  showNote(ui.measureNote, measuring ? state.note : null);
   if (measuring) {
     const rest = state.lastPose?.rest;
     ui.measureState.textContent =
@@ -832,12 +887,27 @@ function renderMeasure(): void {
         const li = document.createElement("li");
         li.dataset["testid"] = "measurement-item";
         li.dataset["index"] = String(item.index);
-        const sigma = item.distance_sigma_m === null ? "" : ` ± ${item.distance_sigma_m.toFixed(3)}`;
-        li.textContent = `${item.distance_m.toFixed(3)} m${sigma} · ${(item.t_end - item.t_start).toFixed(1)} s`;
+        if (item.unresolved !== undefined) {
+          li.className = "unresolved";
+          li.dataset["unresolved"] = "true";
+        }
+        const seconds = `${(item.t_end - item.t_start).toFixed(1)} s`;
+        // A sentence reads to its end: the move's duration goes first then.
+        li.textContent =
+          item.unresolved === undefined ? `${readingLine(item)} · ${seconds}` : `${seconds} · ${readingLine(item)}`;
         return li;
       })
     : [];
   if (ui.history.childElementCount !== items.length || items.length > 0) ui.history.replaceChildren(...items);
+  // A finished session's notes, once, under its readings.
+  const stopped = own && !measuring ? session.stopped : null;
+  const notes = stopped?.kind === "measure" ? (stopped.result?.notes ?? []) : [];
+  const shownFor = notes.length > 0 && stopped !== null ? stopped.trialId : "";
+  if (ui.measureNotes.dataset["trialId"] !== shownFor) {
+    ui.measureNotes.dataset["trialId"] = shownFor;
+    ui.measureNotes.replaceChildren(...(notes.length > 0 ? [notesList(notes, "measure-notes-list")] : []));
+  }
+  ui.measureNotes.hidden = notes.length === 0;
 }
 
 function renderCalibration(): void {

@@ -603,6 +603,7 @@ export class PhoneSession {
       displacement_m: measurement.displacement_m,
       displacement_sigma_m: measurement.displacement_sigma_m,
       path_length_m: measurement.path_length_m,
+      ...(measurement.unresolved === undefined ? {} : { unresolved: measurement.unresolved }),
     };
     const at = this.measurements.findIndex((item) => item.index === copy.index);
     if (at >= 0) this.measurements[at] = copy;

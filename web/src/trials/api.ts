@@ -78,7 +78,14 @@ export interface Run {
     q: [number, number, number, number][];
     rest: boolean[];
   };
-  segments: { distance_m: number; start_s?: number; end_s?: number }[];
+  segments: {
+    distance_m: number;
+    distance_sigma_m?: number;
+    start_s?: number;
+    end_s?: number;
+    /** Why the move has no reading (the tracker held the position): shown instead of a number. */
+    unresolved?: string;
+  }[];
   figures: RunFigures;
 }
 

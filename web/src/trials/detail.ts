@@ -11,6 +11,7 @@ import "./pages.css";
 import { Vector3 as ThreeVector3 } from "three";
 import { rotate } from "../math/quaternion";
 import type { Quaternion, Vector3 } from "../protocol";
+import { readingLine } from "../readings";
 import { PoseInterpolator } from "../viewer/interpolation";
 import { PathTrack } from "../viewer/path-track";
 import { TimePlots } from "../viewer/plots";
@@ -195,7 +196,11 @@ function figure(list: HTMLElement, run: Run): void {
   metaRow(list, "Tracker", `${run.tracker} (${run.tracker_version})`);
   metaRow(list, "Endpoint", `x ${x.toFixed(3)}  y ${y.toFixed(3)}  z ${z.toFixed(3)} m`);
   metaRow(list, "Distance travelled", `${f.path_length_m.toFixed(3)} m`);
-  metaRow(list, "Moves (between rests)", run.segments.map((s) => `${(s.distance_m * 100).toFixed(1)} cm`).join(", ") || "–");
+  // An unresolved move gives its sentence instead of a number (a "; " keeps the sentences apart).
+  const moves = run.segments.map((segment) =>
+    readingLine({ distance_m: segment.distance_m, unresolved: segment.unresolved }, "cm"),
+  );
+  metaRow(list, "Moves (between rests)", moves.join("; ") || "–");
   metaRow(list, "Error vs truth", f.endpoint_error_m === null ? "– (no truth)" : `${(f.endpoint_error_m * 100).toFixed(1)} cm`);
   if (f.per_axis_error_pct) metaRow(list, "Per-axis error", f.per_axis_error_pct.map((v) => `${v.toFixed(1)} %`).join(", "));
 }

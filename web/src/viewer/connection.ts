@@ -108,7 +108,8 @@ export class ViewerStore {
     live.pose = pose;
     this.poses.set(pose.phone_id, pose);
     const restFlags = series !== null && series.rest.length === pose.path.length ? series.rest : pose.rest;
-    live.track.append(pose.path, restFlags);
+    // A pose with a note: the tracker held or doubted where the phone went; its points show it.
+    live.track.append(pose.path, restFlags, false, pose.note !== null);
     live.interpolator.push({ t: pose.t, p: pose.p, q: pose.q });
     live.clock.keyframe(pose.t);
     if (series !== null) live.series.push(series);

@@ -15,6 +15,7 @@ import { ViewerConnection, ViewerStore, type ViewerConnectionState } from "./con
 import { TimePlots } from "./plots";
 import { paletteColour, SceneView, type CameraMode, type PhoneBody } from "./scene-view";
 import { wireQuaternion, yawPitchRoll } from "./scene-frame";
+import { readingLine, sentence } from "../readings";
 
 const PANEL_INTERVAL = 100; // ms between panel updates
 const PLOT_INTERVAL = 100; // ms between plot updates
@@ -28,7 +29,13 @@ export interface ViewerPageState {
   readonly phonesSeen: string[];
   readonly selected: string | null;
   /** The chosen phone's latest pose: q [w, x, y, z] device → start frame, p m, t s. */
-  readonly pose: { q: Quaternion; p: Vector3; t: number; rest: boolean } | null;
+  readonly pose: { q: Quaternion; p: Vector3; t: number; rest: boolean; note: string | null } | null;
+  /** What the tracker says of the chosen phone's position ("position held: …"), or null. */
+  readonly note: string | null;
+  /** Points of the chosen phone's path drawn as uncertain (held or doubted). */
+  readonly uncertainPoints: number;
+  /** The chosen phone's tape-measure readings as listed (unresolved ones keep their sentence). */
+  readonly measurements: { index: number; distance_m: number; unresolved: string | null }[];
   /** Read back from the drawn mesh of the chosen phone: mesh.quaternion as [w, x, y, z]. */
   readonly modelQuaternion: Quaternion;
   /** Read back from the drawn mesh, m. */
@@ -67,6 +74,7 @@ const pairQr = element<HTMLImageElement>("pair-qr");
 const pairLink = element<HTMLAnchorElement>("pair-url");
 const accessNote = element("pair-access");
 const measurementList = element<HTMLOListElement>("measurements");
+const sceneNote = element("scene-note");
 const cameraButtons = [...document.querySelectorAll<HTMLButtonElement>("button[data-camera]")];
 const fields = {
   phone: element("phone"),
@@ -77,6 +85,7 @@ const fields = {
   position: element("position"),
   velocity: element("velocity"),
   rest: element("rest"),
+  note: element("pose-note"),
   rate: element("rate"),
   latency: element("latency"),
   samples: element("samples"),
@@ -115,7 +124,20 @@ const state: ViewerPageState = Object.freeze({
   },
   get pose() {
     const pose = store.selected === null ? undefined : store.poses.get(store.selected);
-    return pose === undefined ? null : { q: pose.q, p: pose.p, t: pose.t, rest: pose.rest };
+    return pose === undefined ? null : { q: pose.q, p: pose.p, t: pose.t, rest: pose.rest, note: pose.note };
+  },
+  get note() {
+    return selectedLive()?.pose?.note ?? null;
+  },
+  get uncertainPoints() {
+    return selectedLive()?.track.uncertainCount ?? 0;
+  },
+  get measurements() {
+    return (selectedLive()?.measurements ?? []).map((m) => ({
+      index: m.index,
+      distance_m: m.distance_m,
+      unresolved: m.unresolved ?? null,
+    }));
   },
   get modelQuaternion(): Quaternion {
     return [...modelQuaternion];
@@ -292,8 +314,12 @@ function updateMeasurements(): void {
   measurementList.replaceChildren(
     ...list.slice(-8).map((m) => {
       const item = document.createElement("li");
-      const sigma = m.distance_sigma_m === null ? "" : ` ± ${(m.distance_sigma_m * 100).toFixed(1)}`;
-      item.textContent = `${(m.distance_m * 100).toFixed(1)}${sigma} cm`;
+      item.dataset["testid"] = "viewer-measurement";
+      if (m.unresolved !== undefined) {
+        item.className = "unresolved";
+        item.dataset["unresolved"] = "true";
+      }
+      item.textContent = readingLine(m, "cm");
       return item;
     }),
   );
@@ -320,10 +346,12 @@ function updatePanel(): void {
   fields.trial.textContent = pose?.trial_id ?? info?.trial_id ?? "–";
   fields.rate.textContent = info?.rate_hz ? `${info.rate_hz.toFixed(1)} Hz` : "–";
   fields.samples.textContent = info ? String(info.samples) : "–";
+  showSceneNote(pose?.note ?? null);
   if (pose === undefined || pose === null) {
-    for (const key of ["quaternion", "angles", "position", "velocity", "rest", "latency", "path"] as const) {
+    for (const key of ["quaternion", "angles", "position", "velocity", "rest", "note", "latency", "path"] as const) {
       fields[key].textContent = "–";
     }
+    fields.note.dataset["note"] = "";
     return;
   }
   const [w, x, y, z] = pose.q;
@@ -334,12 +362,23 @@ function updatePanel(): void {
   fields.velocity.textContent = `x ${signed(pose.v[0], 2)}  y ${signed(pose.v[1], 2)}  z ${signed(pose.v[2], 2)} m/s`;
   fields.rest.textContent = pose.rest ? "still (zero velocity)" : "moving";
   fields.rest.dataset["rest"] = String(pose.rest);
+  // The tracker's word on the position; nothing to say while it is trusted.
+  fields.note.textContent = pose.note === null ? "trusted" : sentence(pose.note);
+  fields.note.dataset["note"] = pose.note ?? "";
+  fields.note.classList.toggle("held", pose.note !== null);
   // Wall-clock latency from the server receiving the batch to now (same clock when both run here).
   fields.latency.textContent = `${Math.round(Date.now() - pose.server_ms)} ms`;
   const track = live?.track;
   fields.path.textContent = track
     ? `${track.length.toFixed(3)} m, ${track.count} points, ${track.corrections} corrections`
     : "–";
+}
+
+/** The chosen phone's note over the scene, where the eye is; hidden while the position is trusted. */
+function showSceneNote(note: string | null): void {
+  const text = note === null ? "" : `${sentence(note)} Its path is drawn faded.`;
+  sceneNote.hidden = text === "";
+  if (sceneNote.textContent !== text) sceneNote.textContent = text;
 }
 
 connection.connect();

@@ -37,6 +37,8 @@ export interface Measurement {
   distance_sigma_m: number | null;
   displacement_m: [number, number, number];
   path_length_m: number;
+  /** Why the move has no reading (the tracker held the position): shown instead of a number. */
+  unresolved?: string;
 }
 
 export type ViewerExtra = ViewerWelcome | Correction | Measurement;
@@ -101,6 +103,7 @@ export function parseViewerExtra(data: Json): ViewerExtra | null {
             ? (displacement as [number, number, number])
             : [0, 0, 0],
         path_length_m: finite(path_length_m) ? path_length_m : 0,
+        ...(typeof data["unresolved"] === "string" ? { unresolved: data["unresolved"] } : {}),
       };
     }
     default:

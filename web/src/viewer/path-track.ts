@@ -6,7 +6,8 @@
  * and whether it is provisional (live, as streamed) or corrected (a `correction` message
  * replaced it after the next rest). A correction splices: every point with t >= from_t is
  * replaced by the corrected points; the replaced provisional points move to {@link replaced},
- * so the viewer can still show what was corrected (faintly).
+ * so the viewer can still show what was corrected (faintly). A point is *uncertain* when the pose
+ * that brought it carried a note (the tracker held or doubted the position): drawn as uncertain.
  */
 
 const INITIAL_CAPACITY = 4096; // points; doubles when full
@@ -26,6 +27,8 @@ class PointColumns {
   rest: Uint8Array;
   /** 1: a correction wrote this point. */
   corrected: Uint8Array;
+  /** 1: the tracker held or doubted the position (its pose had a note). */
+  uncertain: Uint8Array;
   count = 0;
 
   constructor(capacity: number) {
@@ -35,13 +38,22 @@ class PointColumns {
     this.cumulative = new Float64Array(size);
     this.rest = new Uint8Array(size);
     this.corrected = new Uint8Array(size);
+    this.uncertain = new Uint8Array(size);
   }
 
   get lastTime(): number {
     return this.count > 0 ? (this.times[this.count - 1] ?? -Infinity) : -Infinity;
   }
 
-  push(t: number, x: number, y: number, z: number, rest: boolean, corrected: boolean): void {
+  push(
+    t: number,
+    x: number,
+    y: number,
+    z: number,
+    rest: boolean,
+    corrected: boolean,
+    uncertain = false,
+  ): void {
     if (this.count + 1 > this.times.length) this.grow();
     const offset = this.count * 3;
     let length = 0;
@@ -58,6 +70,7 @@ class PointColumns {
     this.cumulative[this.count] = length;
     this.rest[this.count] = rest ? 1 : 0;
     this.corrected[this.count] = corrected ? 1 : 0;
+    this.uncertain[this.count] = uncertain ? 1 : 0;
     this.count += 1;
   }
 
@@ -95,6 +108,9 @@ class PointColumns {
     const corrected = new Uint8Array(size);
     corrected.set(this.corrected);
     this.corrected = corrected;
+    const uncertain = new Uint8Array(size);
+    uncertain.set(this.uncertain);
+    this.uncertain = uncertain;
   }
 }
 
@@ -127,6 +143,15 @@ export class PathTrack {
   get corrected(): Uint8Array {
     return this.points.corrected;
   }
+  get uncertain(): Uint8Array {
+    return this.points.uncertain;
+  }
+  /** Points drawn as uncertain (a loop over the track: for tests and panels, not per frame). */
+  get uncertainCount(): number {
+    let count = 0;
+    for (let index = 0; index < this.points.count; index += 1) count += this.points.uncertain[index] ?? 0;
+    return count;
+  }
   get count(): number {
     return this.points.count;
   }
@@ -150,31 +175,35 @@ export class PathTrack {
   /**
    * Appends provisional [t, x, y, z] points; those not later than the last one are skipped.
    * `rest` gives each point's rest flag (same length as points) or one flag for all;
-   * `corrected` marks them final (a stored run, drawn like a corrected path).
+   * `corrected` marks them final (a stored run, drawn like a corrected path); `uncertain` marks
+   * them held or doubted (the pose carried a note).
    */
   append(
     points: readonly PathPoint[],
     rest: readonly boolean[] | boolean = false,
     corrected = false,
+    uncertain = false,
   ): void {
     points.forEach((point, index) => {
       const [t, x, y, z] = point;
       if (t === undefined || x === undefined || y === undefined || z === undefined) return;
       if (!(t > this.points.lastTime)) return;
       const still = typeof rest === "boolean" ? rest : (rest[index] ?? false);
-      this.points.push(t, x, y, z, still, corrected);
+      this.points.push(t, x, y, z, still, corrected, uncertain);
     });
   }
 
   /**
    * A correction: every point with t >= fromT is replaced by `points` (marked corrected).
-   * The rest flags of the replaced points are kept for the corrected points at the same times
-   * (nearest earlier replaced point), since the correction carries positions only.
+   * The rest and uncertain flags of the replaced points are kept for the corrected points at the
+   * same times (nearest earlier replaced point), since the correction carries positions only: a
+   * held move stays held when it is revised.
    */
   correct(fromT: number, points: readonly PathPoint[]): void {
     const first = this.points.firstAtOrAfter(fromT);
     const oldTimes = this.points.times.slice(first, this.points.count);
     const oldRest = this.points.rest.slice(first, this.points.count);
+    const oldUncertain = this.points.uncertain.slice(first, this.points.count);
     for (let index = first; index < this.points.count; index += 1) {
       if (this.points.corrected[index] === 1) continue; // a second correction of the same move
       const offset = index * 3;
@@ -196,8 +225,10 @@ export class PathTrack {
       if (t === undefined || x === undefined || y === undefined || z === undefined) continue;
       if (!(t > this.points.lastTime)) continue;
       while (cursor + 1 < oldTimes.length && (oldTimes[cursor + 1] ?? Infinity) <= t) cursor += 1;
-      const still = oldTimes.length > 0 && (oldTimes[cursor] ?? Infinity) <= t && oldRest[cursor] === 1;
-      this.points.push(t, x, y, z, still, true);
+      const known = oldTimes.length > 0 && (oldTimes[cursor] ?? Infinity) <= t;
+      const still = known && oldRest[cursor] === 1;
+      const doubted = known && oldUncertain[cursor] === 1;
+      this.points.push(t, x, y, z, still, true, doubted);
     }
     this.corrections += 1;
     this.revision += 1;

@@ -4,7 +4,9 @@
  *
  * Path styles: provisional points (as streamed) in a paler tint of the phone's colour, corrected
  * points (after a `correction`) in the full colour, the provisional points a correction replaced
- * as a faint dashed line, and a white dot where each rest (zero-velocity update) began.
+ * as a faint dashed line, and a white dot where each rest (zero-velocity update) began. Points the
+ * tracker held or doubted (their pose carried a note) are drawn faded, toward the background,
+ * whether provisional or corrected: the position there is not worth a reading.
  * Camera modes: orbit (free), follow (the orbit target follows the chosen phone), top (looking
  * straight down on the chosen phone).
  */
@@ -38,6 +40,8 @@ export type CameraMode = "orbit" | "follow" | "top";
 /** One colour per phone, in the order the viewer sees them. */
 export const PALETTE = [0xffca28, 0x4dd0e1, 0xf06292, 0x9ccc65, 0xba68c8, 0xff8a65];
 const PROVISIONAL_TINT = 0.45; // provisional points: this far from the phone colour toward grey
+const UNCERTAIN_FADE = 0.7; // held or doubted points: this far from the phone colour toward the background
+const BACKGROUND_COLOUR = 0x0f1a20;
 const GHOST_COLOUR = 0x78909c;
 const REST_COLOUR = 0xffffff;
 const REST_POINT_SIZE = 9; // px
@@ -62,6 +66,7 @@ export class PhoneBody {
   readonly dots: Points;
   private readonly full = new Color();
   private readonly pale = new Color();
+  private readonly faded = new Color();
   private colours = new Float32Array(0);
   private drawnTrack: PathTrack | null = null;
   private drawnArray: Float32Array | null = null;
@@ -74,6 +79,7 @@ export class PhoneBody {
   ) {
     this.full.setHex(colour);
     this.pale.setHex(colour).lerp(new Color(0x607d8b), PROVISIONAL_TINT);
+    this.faded.setHex(colour).lerp(new Color(BACKGROUND_COLOUR), UNCERTAIN_FADE);
     this.model = createPhoneModel(new Color(colour).multiplyScalar(0.35).getHex());
     this.line = new Line(new BufferGeometry(), new LineBasicMaterial({ vertexColors: true }));
     this.line.frustumCulled = false; // the bounding sphere is not recomputed as the path grows
@@ -155,7 +161,8 @@ export class PhoneBody {
 
   private paint(track: PathTrack, from: number, to: number): void {
     for (let index = from; index < to; index += 1) {
-      const colour = track.corrected[index] === 1 ? this.full : this.pale;
+      const colour =
+        track.uncertain[index] === 1 ? this.faded : track.corrected[index] === 1 ? this.full : this.pale;
       this.colours[index * 3] = colour.r;
       this.colours[index * 3 + 1] = colour.g;
       this.colours[index * 3 + 2] = colour.b;
@@ -212,7 +219,7 @@ export class SceneView {
     this.renderer = new WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
     this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
     host.append(this.renderer.domElement);
-    this.scene.background = new Color(0x0f1a20);
+    this.scene.background = new Color(BACKGROUND_COLOUR);
     useSceneUp(this.camera); // before lookAt and before OrbitControls reads camera.up
     this.camera.position.set(0.45, -0.6, 0.5); // m: south-east of the origin and above it
     this.camera.lookAt(0, 0, 0);
