@@ -194,7 +194,7 @@ class TrialTracking:
         out = Output()
         poses = self.start_frame.poses(update.poses)
         if seq is not None and len(poses):
-            out.pose = self._pose(seq, samples, poses, rate_hz, received_ms)
+            out.pose = self._pose(seq, samples, poses, rate_hz, received_ms, update.note)
         elif len(poses):
             self.position = poses.position[-1].tolist()
         out.events = left + self._revisions(update)
@@ -250,7 +250,13 @@ class TrialTracking:
         return out
 
     def _pose(
-        self, seq: int, samples: Samples, poses: Poses, rate_hz: float, received_ms: float
+        self,
+        seq: int,
+        samples: Samples,
+        poses: Poses,
+        rate_hz: float,
+        received_ms: float,
+        note: str | None,
     ) -> str:
         n = len(poses)
         # Gravity-free acceleration in the start frame, for the plots (raw readings).
@@ -298,6 +304,7 @@ class TrialTracking:
                 },
                 "rate_hz": round(rate_hz, 2),
                 "server_ms": received_ms,
+                "note": note,
             }
         )
 
@@ -367,6 +374,7 @@ class TrialTracking:
             "measurements": self.measurements,
             "truth": truth,
             "error_m": None if error is None else round(error, 5),
+            "notes": self.tracker.notes,
             "point": self.spec.point,
             "lever_arm_m": self.spec.lever_arm,
         }

@@ -544,6 +544,10 @@ class LeverArmTracker(Tracker):
     def finish(self) -> Update:
         return self.inner.finish()
 
+    @property
+    def notes(self) -> list[str]:
+        return self.inner.notes
+
 
 def offset_of(summary: dict[str, Any] | None) -> Array | None:
     """The lever arm a calibration summary carries (``summary["lever_arm"]``), or None."""

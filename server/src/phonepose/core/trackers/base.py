@@ -93,6 +93,9 @@ class Update:
     poses: Poses
     corrections: tuple[Correction, ...] = ()
     segments: tuple[Segment, ...] = ()
+    # What the position of the last pose is worth, when the tracker bounds or holds it
+    # ("position held: no rest for 14 s"), or None while it is trusted.
+    note: str | None = None
 
 
 class Tracker(ABC):
@@ -134,6 +137,13 @@ class Tracker(ABC):
         """The corrections and segments the track() calls since the last revise() left, and
         corrections of the poses they gave (no poses)."""
         return Update(poses=Poses.empty())
+
+    @property
+    def notes(self) -> list[str]:
+        """The last note of each stretch whose position was held or uncertain, the one still
+        going on included: the same however the samples were fed (update, or track and
+        revise), where the notes of live poses may come before a revision."""
+        return []
 
 
 @dataclass

@@ -33,6 +33,7 @@ from phonepose.core.bounds import (
     BoundSettings,
     bound_move,
     dead_reckoning_weight,
+    held_note,
     turn_variance,
 )
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
@@ -278,6 +279,9 @@ class StrapdownTracker(Tracker):
         # as (its end, its candidate rests, by start), and the first sample they gave poses of.
         self._pending: list[tuple[int, list[tuple[int, int]], dict[int, int]]] = []
         self._tracked_from = 0
+        # The settled state's note after each batch, and the last of each stretch it ended.
+        self._settled_note: str | None = None
+        self._stretches: list[str] = []
         # The last solved move's first sample and velocity (m/s, world), before any bound.
         self._solved_velocity: tuple[int, Array] = (0, np.zeros((0, 3)))
 
@@ -370,10 +374,12 @@ class StrapdownTracker(Tracker):
         assert settled is not None
         corrections, segments = settled
         self._tail()
+        note = self._record_note()
         return Update(
             poses=self._poses(samples, n_before),
             corrections=tuple(corrections),
             segments=tuple(segments),
+            note=note,
         )
 
     def track(self, samples: Samples) -> Update:
@@ -390,7 +396,9 @@ class StrapdownTracker(Tracker):
             self._pending.append((self._n, self._candidate_list or [], self._by_start))
             self._tracked_from = n_before
         self._tail()
-        return Update(poses=self._poses(samples, n_before))
+        # Nothing waits to be settled: the state is the one update() would leave.
+        note = self._note() if self._pending else self._record_note()
+        return Update(poses=self._poses(samples, n_before), note=note)
 
     @property
     def revision_due(self) -> bool:
@@ -417,6 +425,7 @@ class StrapdownTracker(Tracker):
                 corrections += settled[0]
                 segments += settled[1]
                 self._tail()
+                self._record_note()
         finally:
             self._view(everything)
             self._candidate_list = None
@@ -440,6 +449,36 @@ class StrapdownTracker(Tracker):
         if start == 0:
             steps = np.concatenate([[0.0], steps])
         return np.asarray(np.linalg.norm(rate[:, :2], axis=1) * steps)
+
+    @property
+    def notes(self) -> list[str]:
+        current = [] if self._settled_note is None else [self._settled_note]
+        return [*self._stretches, *current]
+
+    def _record_note(self) -> str | None:
+        """The settled state's note, kept: a stretch ends where the note goes back to None."""
+        note = self._note()
+        if self._settled_note is not None and note is None:
+            self._stretches.append(self._settled_note)
+        self._settled_note = note
+        return note
+
+    def _note(self) -> str | None:
+        """What the newest position is worth (``core.bounds.held_note``), with bounds."""
+        bounds = self.settings.bounds
+        if bounds is None or self._n == 0:
+            return None
+        if not self._accepted:
+            # The first rest is confirmed one window after the phone is put still: say
+            # nothing before the rest could have been found.
+            waited = float(self._t[self._n - 1] - self._t[0])
+            if waited <= self.settings.long_rest:
+                return None
+            return held_note(waited, bounds, rested=False)
+        state = self._tail_state
+        if state is None or state.turn is None:  # the last rest goes on
+            return None
+        return held_note(float(self._t[self._n - 1]) - state.since, bounds, rested=True)
 
     def _view(self, n: int) -> None:
         """Every per-sample array as its first ``n`` rows (n ≤ the samples stored)."""
