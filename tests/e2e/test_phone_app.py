@@ -648,6 +648,8 @@ def test_layout_fits_small_screens_with_large_targets(
 LEVER_ARM = (0.012, 0.061, 0.0005)  # m, the simulated sensor's offset from the bottom edge's middle
 LEVER_SEED = 11
 LEVER_TIMEOUT = 60.0  # s for one corner's turns, looped until the page has counted enough
+LEVER_REST_MARGIN = 0.05  # s cut from each end of a recorded rest before it is looped
+LEVER_TOLERANCE = 0.003  # m, |estimated − true| in 3D: the issue's target (measured: see README)
 
 
 def test_find_the_sensor_recovers_a_simulated_lever_arm(
@@ -669,6 +671,7 @@ def test_find_the_sensor_recovers_a_simulated_lever_arm(
     samples, truth = recording.samples, recording.truth
     assert truth.orientation is not None
     moves: list[dict[str, float]] = recording.metadata["moves"]  # type: ignore[assignment]
+    rests: list[list[float]] = recording.metadata["rests"]  # type: ignore[assignment]
 
     def state_at(t: float) -> MotionState:
         """The recording's readings at t (s, recording time), linearly interpolated."""
@@ -700,12 +703,19 @@ def test_find_the_sensor_recovers_a_simulated_lever_arm(
         state: dict[str, Any] = page_state(page)["lever"]
         return state
 
-    def rest_at(t: float, until: Callable[[], bool], what: str) -> None:
-        reading = state_at(t)
+    def rest(index: int, until: Callable[[], bool], what: str) -> None:
+        """Play the recording's rest (its noisy readings, looped) until the page moves on.
+
+        Not one reading held: a rest's readings average to the phone's still specific force,
+        and the fit takes gravity and the accelerometer's offset from them. A single held
+        sample is off by its noise and rounding, or, taken at a swing's end, by the swing's
+        tangential acceleration (0.3 m/s²), which the fit then puts into the offset (14 mm)."""
+        start, end = (float(v) for v in rests[index])
+        start, end = start + LEVER_REST_MARGIN, end - LEVER_REST_MARGIN
         deadline = time.monotonic() + LEVER_TIMEOUT
         while not until():
             assert time.monotonic() < deadline, f"timed out waiting for {what}: {lever()}"
-            script.run(0.2, lambda _: reading)
+            script.run(end - start, lambda now: state_at(start + now))
 
     def turn(move: dict[str, float], phase: str) -> None:
         """Play one corner's swings (they end where they began) until the page moves on."""
@@ -715,25 +725,20 @@ def test_find_the_sensor_recovers_a_simulated_lever_arm(
             assert time.monotonic() < deadline, f"timed out turning ({phase}): {lever()}"
             script.run(end - start, lambda now: state_at(start + now))
 
-    rest_at(0.0, lambda: lever()["phase"] == "left", "the first rest")
+    rest(0, lambda: lever()["phase"] == "left", "the first rest")
     expect(page.get_by_test_id("lever-title")).to_contain_text("bottom-left corner")
     turn(moves[0], "left")
     assert lever()["turnedDeg"][0] >= 360
-    rest_at(float(moves[0]["end_s"]), lambda: lever()["phase"] == "right", "the second rest")
+    rest(1, lambda: lever()["phase"] == "right", "the second rest")
     expect(page.get_by_test_id("lever-title")).to_contain_text("bottom-right corner")
     turn(moves[1], "right")
-    rest_at(
-        float(moves[1]["end_s"]),
-        lambda: lever()["phase"] in ("done", "failed"),
-        "the server's fit",
-    )
+    rest(2, lambda: lever()["phase"] in ("done", "failed"), "the server's fit")
     final = lever()
     assert final["phase"] == "done", final
     arm = final["result"]["lever_arm"]
     error = np.asarray(arm["offset_m"]) - np.asarray(LEVER_ARM)
     print(f"lever arm {arm['offset_m']} ± {arm['sigma_m']}, error {error * 1000} mm")
-    # The corners' distance, a difference of two fits, is measured through the browser; the
-    # offset itself is not yet within 3 mm on this path (see the README's open items).
+    assert float(np.linalg.norm(error)) <= LEVER_TOLERANCE, error
     assert arm["width_m"] == pytest.approx(sim.PHONE_SIZE[0], abs=0.006)
     expect(page.get_by_test_id("lever-result")).to_contain_text("mm from the middle")
     save_screenshot(page, "phone-find-the-sensor.png")

@@ -166,6 +166,8 @@ def compute_run(archive: Archive, *, trial_id: str, tracker: str) -> dict[str, A
         "calibration_id": calibration_id,
         "samples": len(recording.samples),
         "orientation_source": result.orientation_source,
+        # What the trajectory is of: the viewer's model turns about that point of the phone.
+        "point": lever_arm.SENSOR_POINT_KEY if arm is None else lever_arm.REFERENCE_POINT_KEY,
         "trajectory": {
             "t": [float(v) for v in poses.t],
             "p": _round(poses.position, POSITION_DIGITS),

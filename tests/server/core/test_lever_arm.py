@@ -87,6 +87,45 @@ def test_the_corner_turns_recover_the_arm_within_3_mm() -> None:
     assert 0.2 < float(np.mean(np.array(normalised) < 1.0)) <= 1.0  # the 1σ means something
 
 
+STALL_SECONDS = 0.25  # s a reading is held while the phone turns (a browser's sample and hold)
+STALLS = 6  # per recording
+HELD_SEEDS = range(1000, 1010)
+
+
+def _held(samples: Samples, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Readings as a browser gives them when the sensors' updates stall mid-turn: the events go
+    on at their own times, each repeating the last readings, until fresh ones arrive."""
+    accelerometer, gyroscope = samples.accelerometer.copy(), samples.gyroscope.copy()
+    turning = np.flatnonzero(np.linalg.norm(gyroscope, axis=1) > 2 * la.TURNING_RATE)
+    for start in rng.choice(turning, STALLS, replace=False):
+        stop = int(np.searchsorted(samples.t, samples.t[start] + STALL_SECONDS))
+        accelerometer[start:stop] = accelerometer[start]
+        gyroscope[start:stop] = gyroscope[start]
+    return accelerometer, gyroscope
+
+
+def test_held_readings_do_not_pull_the_fit() -> None:
+    """Held readings say the phone kept its rate and tangential acceleration with no angular
+    acceleration; taken as samples they pulled the offset by 8 mm (median, 16 mm at worst)."""
+    errors = []
+    for seed in HELD_SEEDS:
+        samples = simulate_corner_turns(seed=seed).recording.samples
+        accelerometer, gyroscope = _held(samples, np.random.default_rng(seed))
+        assert not np.all(la.fresh_readings(accelerometer, gyroscope))
+        fit = la.fit_lever_arm(samples.t, accelerometer, gyroscope)
+        errors.append(float(np.linalg.norm(fit.offset - sim.draw_lever_arm(seed))))
+    assert float(np.median(errors)) < 0.003  # m, the issue's target
+    assert max(errors) < 0.006
+
+
+def test_repeated_readings_at_rest_are_kept() -> None:
+    """Still, the rounding step is larger than the noise: repeats are real readings."""
+    n = 50
+    accelerometer = np.tile([0.0, 0.1, 9.8], (n, 1))
+    gyroscope = np.zeros((n, 3))
+    assert np.all(la.fresh_readings(accelerometer, gyroscope))
+
+
 def test_fit_round_trips_through_json() -> None:
     fit, _ = _fit(FIT_SEEDS[0])
     again = la.LeverArmFit.from_json(fit.to_json())

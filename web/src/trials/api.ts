@@ -3,6 +3,7 @@
  * here for the pages; the server's OpenAPI schema (/docs) is the reference.
  */
 
+import type { TrackedPoint } from "../protocol";
 import { accessHeaders } from "../viewer/access";
 
 export interface Truth {
@@ -80,6 +81,8 @@ export interface Run {
   };
   segments: { distance_m: number; start_s?: number; end_s?: number }[];
   figures: RunFigures;
+  /** What the trajectory is of (absent from runs stored before: the accelerometer). */
+  point?: TrackedPoint;
 }
 
 export interface TrackerInfo {

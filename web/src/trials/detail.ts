@@ -282,7 +282,7 @@ function frame(now: number): void {
   const pose = interpolator.at(t0 + replayTime);
   body.visible = pose !== null;
   if (pose !== null) {
-    body.setPose(pose.q, pose.p);
+    body.setPose(pose.q, pose.p, current?.point);
     const root = body.model.root;
     const q = wireQuaternion(root.quaternion);
     for (let index = 0; index < 4; index += 1) modelQuaternion[index] = q[index] ?? 0;

@@ -10,7 +10,7 @@
 
 import "./viewer.css";
 import { Vector3 as ThreeVector3 } from "three";
-import type { PhoneInfo, Quaternion, Vector3 } from "../protocol";
+import type { PhoneInfo, Quaternion, TrackedPoint, Vector3 } from "../protocol";
 import { ViewerConnection, ViewerStore, type ViewerConnectionState } from "./connection";
 import { TimePlots } from "./plots";
 import { paletteColour, SceneView, type CameraMode, type PhoneBody } from "./scene-view";
@@ -31,8 +31,12 @@ export interface ViewerPageState {
   readonly pose: { q: Quaternion; p: Vector3; t: number; rest: boolean } | null;
   /** Read back from the drawn mesh of the chosen phone: mesh.quaternion as [w, x, y, z]. */
   readonly modelQuaternion: Quaternion;
-  /** Read back from the drawn mesh, m. */
+  /** Read back from the drawn mesh, m: the pose's p, the point the model turns about. */
   readonly modelPosition: Vector3;
+  /** What the chosen phone's p is of (pose.point); null when its poses do not say. */
+  readonly trackedPoint: TrackedPoint | null;
+  /** Read back from the drawn mesh, scene units: the centre of the phone's body. */
+  readonly modelBodyCentre: Vector3;
   /** s, phone time the chosen phone's model is drawn at (interpolated). */
   readonly displayTime: number | null;
   /** m, path length of the chosen phone's drawn path. */
@@ -98,6 +102,8 @@ let framesRendered = 0;
 let displayTime: number | null = null;
 const modelQuaternion: Quaternion = [1, 0, 0, 0];
 const modelPosition: Vector3 = [0, 0, 0];
+const modelBodyCentre: Vector3 = [0, 0, 0];
+const bodyCentre = new ThreeVector3();
 const focus = new ThreeVector3();
 
 const state: ViewerPageState = Object.freeze({
@@ -122,6 +128,12 @@ const state: ViewerPageState = Object.freeze({
   },
   get modelPosition(): Vector3 {
     return [...modelPosition];
+  },
+  get trackedPoint() {
+    return (store.selected === null ? undefined : bodies.get(store.selected)?.trackedPoint) ?? null;
+  },
+  get modelBodyCentre(): Vector3 {
+    return [...modelBodyCentre];
   },
   get displayTime() {
     return displayTime;
@@ -185,7 +197,7 @@ function frame(now: number): void {
     const t = live.clock.advance(now / 1000);
     const pose = listed ? live.interpolator.at(t) : null;
     body.visible = pose !== null;
-    if (pose !== null) body.setPose(pose.q, pose.p);
+    if (pose !== null) body.setPose(pose.q, pose.p, live.pose?.point);
     body.updatePath(listed ? live.track : null);
     if (phoneId === store.selected && pose !== null) {
       chosen = body;
@@ -200,6 +212,10 @@ function frame(now: number): void {
     modelPosition[0] = root.position.x;
     modelPosition[1] = root.position.y;
     modelPosition[2] = root.position.z;
+    chosen.model.body.getWorldPosition(bodyCentre);
+    modelBodyCentre[0] = bodyCentre.x;
+    modelBodyCentre[1] = bodyCentre.y;
+    modelBodyCentre[2] = bodyCentre.z;
   }
   view.render(chosen === null ? null : focus);
   framesRendered += 1;

@@ -7,6 +7,11 @@
  * - top edge (+y): an orange strip along the edge, and a dark notch on the screen;
  * - back (−z): a camera bump near the top;
  * - a small triad: x red, y green, z blue, poking out of the right edge, the top and the screen.
+ *
+ * The pivot: the root's origin is the point a pose's p is of (pose.point). For
+ * "bottom_edge_middle" (a lever-arm fit) the body is shifted up by half its height, so the model
+ * turns about the middle of its bottom edge; without a fit (the accelerometer's own path, or an
+ * older server) the body stays centred on p, as the sensor's position in it is unknown.
  */
 
 import {
@@ -20,6 +25,8 @@ import {
   PlaneGeometry,
   SRGBColorSpace,
 } from "three";
+import type { Object3D } from "three";
+import type { TrackedPoint, Vector3 } from "../protocol";
 
 // A typical phone, m; the model is drawn MODEL_SCALE times larger so that it stays visible
 // next to paths of a metre or more.
@@ -33,8 +40,29 @@ const TOP_STRIP_DEPTH = 0.006; // m, how far the orange strip reaches down from 
 
 export interface PhoneModel {
   root: Group;
+  /** The body's parts, origin at the body's centre, real size × MODEL_SCALE; a child of root. */
+  body: Group;
+  /** The point the root's origin (pose.p) is of; the body is placed about it. */
+  setTrackedPoint(point: TrackedPoint | undefined): void;
   dispose(): void;
 }
+
+/**
+ * Where the body's centre sits in the root (device frame, scene units = m × MODEL_SCALE) so that
+ * the root's origin is `point`: the bottom edge's middle is (0, −height/2, 0) from the centre.
+ */
+export function bodyOffset(point: TrackedPoint | undefined): Vector3 {
+  return point === "bottom_edge_middle" ? [0, (MODEL_SCALE * PHONE_HEIGHT) / 2, 0] : [0, 0, 0];
+}
+
+/** Place the body group (its origin the body's centre) inside the model's root for `point`. */
+export function placeBody(body: Object3D, point: TrackedPoint | undefined): void {
+  const [x, y, z] = bodyOffset(point);
+  body.position.set(x, y, z);
+}
+
+/** The bottom edge's middle in the body group's own frame (m, device frame, before scaling). */
+export const BOTTOM_EDGE_MIDDLE: Readonly<Vector3> = [0, -PHONE_HEIGHT / 2, 0];
 
 /** A canvas with the screen's picture: gradient, an arrow to the top edge, "TOP". */
 function screenTexture(): CanvasTexture {
@@ -129,6 +157,10 @@ export function createPhoneModel(body: number = 0x263238): PhoneModel {
 
   return {
     root,
+    body: parts,
+    setTrackedPoint(point) {
+      placeBody(parts, point);
+    },
     dispose() {
       for (const disposable of [
         bodyGeometry,

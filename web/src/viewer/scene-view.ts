@@ -28,7 +28,7 @@ import {
   WebGLRenderer,
 } from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
-import type { Quaternion, Vector3 } from "../protocol";
+import type { Quaternion, TrackedPoint, Vector3 } from "../protocol";
 import type { PathTrack } from "./path-track";
 import { createPhoneModel, type PhoneModel } from "./phone-model";
 import { applyPoseToModel, makeGroundGrid, SCENE_UP, useSceneUp } from "./scene-frame";
@@ -60,6 +60,8 @@ export class PhoneBody {
   readonly rests: Points;
   /** The path's points as dots over the line (WebGL lines are 1 px): the same buffers. */
   readonly dots: Points;
+  /** What the model's origin is of, as the last pose said (undefined: not said, the sensor). */
+  trackedPoint: TrackedPoint | undefined = undefined;
   private readonly full = new Color();
   private readonly pale = new Color();
   private colours = new Float32Array(0);
@@ -95,8 +97,13 @@ export class PhoneBody {
     scene.add(this.model.root, this.line, this.dots, this.ghost, this.rests);
   }
 
-  setPose(q: Readonly<Quaternion>, p: Readonly<Vector3>): void {
+  /** point: what p is of (pose.point); the model turns about that point of its body. */
+  setPose(q: Readonly<Quaternion>, p: Readonly<Vector3>, point?: TrackedPoint): void {
     applyPoseToModel(this.model.root, q, p);
+    if (point !== this.trackedPoint) {
+      this.trackedPoint = point;
+      this.model.setTrackedPoint(point);
+    }
   }
 
   set visible(visible: boolean) {

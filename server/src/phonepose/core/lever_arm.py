@@ -73,6 +73,7 @@ MIN_TURN_PER_CORNER = 5.0 * np.pi / 3.0  # rad, |Δθ| summed over a corner's bo
 MAX_TILT_DEG = 12.0  # deg, the phone must lie about flat: gravity within this of device z
 UNOBSERVED_INFORMATION = 1e-2  # –, an axis with less than this of x's information is fixed
 PIVOT_TOLERANCE = 0.0015  # m, ± per axis: how exactly a fingertip holds a corner
+MAX_WINDOW_GAP = 0.05  # s, a window with a longer step between readings is not fitted
 Z_PRIOR_LIMIT = 0.003  # m, ± the sensor's height over half the thickness when not observed
 MAX_EDGE_MISMATCH = 0.005  # m, |r_left,y − r_right,y| above this: the pivots were not corners
 MAX_WIDTH_MISMATCH = 0.006  # m, measured width against the stated one
@@ -240,6 +241,23 @@ class _Prepared:
     raw_accelerometer: Array  # (N, 3) m/s²
 
 
+def fresh_readings(accelerometer: Array, gyroscope: Array) -> NDArray[np.bool_]:
+    """(N,) False where a sample repeats the previous one exactly while the phone turns.
+
+    A browser fires motion events on its own clock and fills each with the sensors' latest
+    readings, so when readings come late it repeats the last ones (sample and hold). A turning
+    phone's rounded readings never repeat all six values; held, they would say the phone kept
+    its rate and its tangential acceleration for the whole hold, with no angular acceleration.
+    Still, repeats are real readings (the rounding step is larger than the noise) and are kept.
+    """
+    repeated = np.zeros(accelerometer.shape[0], dtype=bool)
+    repeated[1:] = np.all(accelerometer[1:] == accelerometer[:-1], axis=1) & np.all(
+        gyroscope[1:] == gyroscope[:-1], axis=1
+    )
+    still = np.linalg.norm(gyroscope - np.median(gyroscope, axis=0), axis=1) < STILL_RATE
+    return np.asarray(~(repeated & ~still))
+
+
 def _prepare(t: Array, accelerometer: Array, gyroscope: Array) -> _Prepared:
     raw_rate, _ = local_quadratic(t, gyroscope, SMOOTHING_HALF_WIDTH)
     still = np.linalg.norm(raw_rate - np.median(raw_rate, axis=0), axis=1) < STILL_RATE
@@ -247,9 +265,11 @@ def _prepare(t: Array, accelerometer: Array, gyroscope: Array) -> _Prepared:
     rate, angular_acceleration = local_quadratic(t, gyroscope - bias, SMOOTHING_HALF_WIDTH)
     smoothed_accelerometer, _ = local_quadratic(t, accelerometer, SMOOTHING_HALF_WIDTH)
     dt = np.diff(t, prepend=t[0])
-    # Entry k: the device at t_k relative to t_0 (rates held from the previous sample).
-    held = np.vstack([np.zeros((1, 3)), (gyroscope - bias)[:-1]])
-    relative = quat.integrate_gyroscope(quat.IDENTITY, held, dt)
+    # Entry k: the device at t_k relative to t_0, the rate over each step the mean of its two
+    # ends (the trapezoid: a step across a gap left by held readings stays second order).
+    unbiased = gyroscope - bias
+    step_rate = np.vstack([np.zeros((1, 3)), 0.5 * (unbiased[1:] + unbiased[:-1])])
+    relative = quat.integrate_gyroscope(quat.IDENTITY, step_rate, dt)
     gravity_matrix = np.transpose(quat.to_matrix(relative), (0, 2, 1))
     turning = np.linalg.norm(rate, axis=1) > TURNING_RATE
     bouts: list[tuple[int, int]] = []
@@ -302,6 +322,8 @@ def _solve(
             if j - i < 2:
                 continue
             dt = prepared.t[i + 1 : j + 1] - prepared.t[i:j]
+            if float(np.max(dt)) > MAX_WINDOW_GAP:
+                continue  # readings were missing (or held, see fresh_readings): not this window
             span = float(np.sum(dt))
             block = np.zeros((3, columns))
             block[:, 0:3] = np.einsum("k,kij->ij", dt, prepared.gravity_matrix[i:j]) / span
@@ -368,6 +390,8 @@ def fit_lever_arm(
     if tilt > MAX_TILT_DEG:
         raise LeverArmError(f"the phone was tilted {tilt:.0f}°; lay it flat, screen up, on a table")
     # The end of the last sample's interval for _turned's diff.
+    fresh = fresh_readings(accelerometer, gyroscope)
+    t, accelerometer, gyroscope = t[fresh], accelerometer[fresh], gyroscope[fresh]
     t_ext = np.concatenate([t, [t[-1] + (t[-1] - t[-2])]])
     prepared = _prepare(t, accelerometer, gyroscope)
     if not prepared.bouts:
