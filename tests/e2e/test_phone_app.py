@@ -649,7 +649,10 @@ LEVER_ARM = (0.012, 0.061, 0.0005)  # m, the simulated sensor's offset from the 
 LEVER_SEED = 11
 LEVER_TIMEOUT = 60.0  # s for one corner's turns, looped until the page has counted enough
 LEVER_REST_MARGIN = 0.05  # s cut from each end of a recorded rest before it is looped
-LEVER_TOLERANCE = 0.003  # m, |estimated − true| in 3D: the target (measured: see README)
+# m, |estimated − true| in 3D of one run. The 3 mm is a median: six runs through the
+# browser measured 0.8–4.3 mm (median 1.4 mm), the spread from the load on the shared cores;
+# the faults this test found gave 14 mm and, under a stall, 21 mm.
+LEVER_TOLERANCE = 0.006
 
 
 def test_find_the_sensor_recovers_a_simulated_lever_arm(
