@@ -3,6 +3,7 @@
  * here for the pages; the server's OpenAPI schema (/docs) is the reference.
  */
 
+import type { TrackedPoint } from "../protocol";
 import { accessHeaders } from "../viewer/access";
 
 export interface Truth {
@@ -87,6 +88,8 @@ export interface Run {
     unresolved?: string;
   }[];
   figures: RunFigures;
+  /** What the trajectory is of (absent from runs stored before: the accelerometer). */
+  point?: TrackedPoint;
 }
 
 export interface TrackerInfo {

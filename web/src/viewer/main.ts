@@ -10,7 +10,7 @@
 
 import "./viewer.css";
 import { Vector3 as ThreeVector3 } from "three";
-import type { PhoneInfo, Quaternion, Vector3 } from "../protocol";
+import type { PhoneInfo, Quaternion, TrackedPoint, Vector3 } from "../protocol";
 import { ViewerConnection, ViewerStore, type ViewerConnectionState } from "./connection";
 import { TimePlots } from "./plots";
 import { paletteColour, SceneView, type CameraMode, type PhoneBody } from "./scene-view";
@@ -38,8 +38,12 @@ export interface ViewerPageState {
   readonly measurements: { index: number; distance_m: number; unresolved: string | null }[];
   /** Read back from the drawn mesh of the chosen phone: mesh.quaternion as [w, x, y, z]. */
   readonly modelQuaternion: Quaternion;
-  /** Read back from the drawn mesh, m. */
+  /** Read back from the drawn mesh, m: the pose's p, the point the model turns about. */
   readonly modelPosition: Vector3;
+  /** What the chosen phone's p is of (pose.point); null when its poses do not say. */
+  readonly trackedPoint: TrackedPoint | null;
+  /** Read back from the drawn mesh, scene units: the centre of the phone's body. */
+  readonly modelBodyCentre: Vector3;
   /** s, phone time the chosen phone's model is drawn at (interpolated). */
   readonly displayTime: number | null;
   /** m, path length of the chosen phone's drawn path. */
@@ -107,6 +111,8 @@ let framesRendered = 0;
 let displayTime: number | null = null;
 const modelQuaternion: Quaternion = [1, 0, 0, 0];
 const modelPosition: Vector3 = [0, 0, 0];
+const modelBodyCentre: Vector3 = [0, 0, 0];
+const bodyCentre = new ThreeVector3();
 const focus = new ThreeVector3();
 
 const state: ViewerPageState = Object.freeze({
@@ -144,6 +150,12 @@ const state: ViewerPageState = Object.freeze({
   },
   get modelPosition(): Vector3 {
     return [...modelPosition];
+  },
+  get trackedPoint() {
+    return (store.selected === null ? undefined : bodies.get(store.selected)?.trackedPoint) ?? null;
+  },
+  get modelBodyCentre(): Vector3 {
+    return [...modelBodyCentre];
   },
   get displayTime() {
     return displayTime;
@@ -207,7 +219,7 @@ function frame(now: number): void {
     const t = live.clock.advance(now / 1000);
     const pose = listed ? live.interpolator.at(t) : null;
     body.visible = pose !== null;
-    if (pose !== null) body.setPose(pose.q, pose.p);
+    if (pose !== null) body.setPose(pose.q, pose.p, live.pose?.point);
     body.updatePath(listed ? live.track : null);
     if (phoneId === store.selected && pose !== null) {
       chosen = body;
@@ -222,6 +234,10 @@ function frame(now: number): void {
     modelPosition[0] = root.position.x;
     modelPosition[1] = root.position.y;
     modelPosition[2] = root.position.z;
+    chosen.model.body.getWorldPosition(bodyCentre);
+    modelBodyCentre[0] = bodyCentre.x;
+    modelBodyCentre[1] = bodyCentre.y;
+    modelBodyCentre[2] = bodyCentre.z;
   }
   view.render(chosen === null ? null : focus);
   framesRendered += 1;
