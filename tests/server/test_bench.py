@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phonepose import bench, cli
+from phonepose import bench, bench_speed, cli
 from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
 from phonepose.core.samples import Recording, Samples, Truth
@@ -186,7 +186,7 @@ def test_tiny_accuracy_run_through_main_prints_one_json_object(
 
 def test_live_batch_cost_feeds_batches_of_six_samples() -> None:
     samples = sim.simulate("line_30cm", seed=1).samples.slice(0, 100)
-    cost, batches = bench.live_batch_cost("eskf", [samples, samples.slice(0, 12)], runs=1)
+    cost, batches = bench_speed.live_batch_cost("eskf", [samples, samples.slice(0, 12)], runs=1)
     assert batches == 17 + 2  # ceil(100 / 6) and 12 / 6
     assert math.isfinite(cost) and cost >= 0.0
 
