@@ -89,6 +89,7 @@ def _segments(result: Replay, t0: float) -> list[dict[str, Any]]:
                 "displacement_m": segment["displacement_m"],
                 "displacement_sigma_m": segment.get("displacement_sigma_m"),
                 "path_length_m": segment["path_length_m"],
+                **({"unresolved": segment["unresolved"]} if "unresolved" in segment else {}),
             }
         )
     return out

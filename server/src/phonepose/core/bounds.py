@@ -33,7 +33,7 @@ Units: m, s, m/s, m/s².
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -63,6 +63,20 @@ class BoundSettings:
     smoother_scale: float = 0.9  # –
     tilt_turn_error: float = 0.003  # m / (rad · s²)
     yaw_turn_error: float = 0.0025  # m / (rad · s)
+    # With a fitted accelerometer calibration turning leaks this share of it: most of what
+    # turning adds is the accelerometer's gain and cross-axis error, seen as gravity moves
+    # across its axes (six-face fits on seeds 0–39: 80 % within 1σ with the full share, 74 %
+    # with half).
+    calibrated_turn_share: float = 0.5  # –
+
+    def calibrated(self) -> BoundSettings:
+        """These settings for a tracker whose accelerometer is calibrated."""
+        share = self.calibrated_turn_share
+        return replace(
+            self,
+            tilt_turn_error=self.tilt_turn_error * share,
+            yaw_turn_error=self.yaw_turn_error * share,
+        )
 
 
 @dataclass(frozen=True)

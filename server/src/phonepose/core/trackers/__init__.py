@@ -30,6 +30,9 @@ def _seed(gain: Array, bias: Array, sample_time: float) -> Tracker:
 def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
     def factory(gain: Array, bias: Array, sample_time: float) -> Tracker:
         settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
+        calibrated = not (np.array_equal(gain, np.eye(3)) and not np.any(bias))
+        if settings.bounds is not None and calibrated:
+            settings = replace(settings, bounds=settings.bounds.calibrated())
         if sample_time != settings.vqf.sample_time:
             settings = replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
         return StrapdownTracker(settings, name=name, version=version)
@@ -60,7 +63,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
             "eskf",
-            version="eskf-4",
+            version="eskf-5",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
