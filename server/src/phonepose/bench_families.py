@@ -17,6 +17,7 @@ degrees in the tables.
 
 from __future__ import annotations
 
+import itertools
 import math
 import multiprocessing
 import os
@@ -112,21 +113,34 @@ def _rests_found(
 ) -> tuple[int, int]:
     """(true rests of LOST_REST_S or more, those the tracker did not find).
 
-    A rest is found when a live rest flag lies in it or a move the tracker measured begins or
-    ends in it (a rest confirmed when the trial stops flags no live pose)."""
+    A rest is found when a live rest flag lies in it, when a move the tracker measured begins
+    or ends within ``REST_EDGE_S`` of it, or when the tracker's rests (what lies between its
+    moves, before the first and after the last) cover half of it: a rest confirmed when the
+    trial stops flags no live pose, and a boundary put a few tenths of a second early or late
+    is still the same rest."""
     rests = recording.metadata.get("rests")
     if not isinstance(rests, list):
         return 0, 0
     t = recording.samples.t
-    edges = [float(s[key]) + float(t[0]) for s in segments for key in ("start_s", "end_s")]
+    start, end = float(t[0]), float(t[-1])
+    edges = [(float(s["start_s"]) + start, float(s["end_s"]) + start) for s in segments]
+    tracked = (
+        [(start, edges[0][0])]
+        + [(a[1], b[0]) for a, b in itertools.pairwise(edges)]
+        + [(edges[-1][1], end)]
+        if edges
+        else []
+    )
     count = lost = 0
-    for start, end in rests:
-        if float(end) - float(start) < LOST_REST_S:
+    for first, last in rests:
+        first, last = float(first), float(last)
+        if last - first < LOST_REST_S:
             continue
         count += 1
-        inside = (t >= float(start)) & (t <= float(end))
-        low, high = float(start) - REST_EDGE_S, float(end) + REST_EDGE_S
-        if not np.any(rest_flags[inside]) and not any(low <= e <= high for e in edges):
+        inside = (t >= first) & (t <= last)
+        covered = sum(max(0.0, min(last, b) - max(first, a)) for a, b in tracked)
+        near = any(first - REST_EDGE_S <= e <= last + REST_EDGE_S for pair in edges for e in pair)
+        if not (np.any(rest_flags[inside]) or near or covered >= 0.5 * (last - first)):
             lost += 1
     return count, lost
 
