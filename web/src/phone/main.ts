@@ -14,6 +14,7 @@ import {
   socketUrl,
   type CalibrationSummary,
   type Measurement,
+  type PoseMessage,
   type Quaternion,
   type TrialKind,
   type TrialResult,
@@ -78,15 +79,7 @@ export interface PhonePageState {
   /** devicemotion events received since Start (empty ones too). */
   eventsSeen: number;
   /** The server's latest pose for this phone (start frame, m). */
-  lastPose: {
-    seq: number;
-    t: number;
-    q: Quaternion;
-    p: Vector3;
-    v: Vector3;
-    rest: boolean;
-    note: string | null;
-  } | null;
+  lastPose: Pick<PoseMessage, "seq" | "t" | "q" | "p" | "v" | "rest" | "note"> | null;
   /** What the tracker says of the position of the trial being recorded ("position held: …"), or null. */
   note: string | null;
   problem: Problem | null;
