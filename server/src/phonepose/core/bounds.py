@@ -20,11 +20,13 @@ the smoother solved it (the prior's pull would only bias a long, well-measured m
   errors are taken as isotropic (the heading's error turns them): both horizontal axes get the
   larger eigenvalue of the horizontal block. A move that lasted longer than ``longest_move``,
   went faster than ``fastest_hand`` or farther than ``farthest_move``, or whose posterior
-  keeps less than ``resolved_weight`` of the estimate, is *unresolved*: held at the rest
-  before it, with σ̂ = ``reach``, and no measurement (a sentence says why).
+  keeps less than ``resolved_weight`` of the estimate, is *unresolved*: it ends at the rest
+  before it, keeps only the weighed dead reckoning below near that rest, has σ̂ = ``reach``,
+  and gives no measurement (a sentence says why).
 - A move still going on (live, or the open end of a recording) has no covariance yet: the
-  dead-reckoning error grows as σ(τ) = ``drift_growth`` · τ², τ the time since the rest, and
-  after ``hold_after`` s without a rest the position is held.
+  dead-reckoning error grows as σ(τ) = ``drift_growth`` · τ², τ the time since the rest, plus
+  what the heading's drift since the start and the tilt turned since the rest add, and after
+  ``hold_after`` s without a rest the position is held.
 - Before the first confirmed rest the velocity is unknown: the position is held at the start.
 
 Every σ reported is at least ``sigma_floor``: finite and positive.
@@ -83,7 +85,7 @@ class BoundSettings:
 class MoveBound:
     """How a solved move is bounded: the weight per world axis and the σ after it."""
 
-    weight: Array  # (3,) –, 1 keeps the integrated displacement, 0 holds the rest
+    weight: Array  # (3,) –, 1: the smoother's displacement is kept; 0: unresolved, not kept
     covariance: Array  # (3, 3) m², of the bounded displacement
     unresolved: str | None  # why the move has no measurement, or None
 
