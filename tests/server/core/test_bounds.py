@@ -13,10 +13,12 @@ import pytest
 import vqf
 
 from phonepose import bench
+from phonepose.bench_lever_arm import truth_end
 from phonepose.core import bounds, families
 from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
 from phonepose.core.bounds import BoundSettings
+from phonepose.core.simulate_lever_arm import simulate_family
 from phonepose.core.trackers import create, default_name
 from phonepose.core.trackers.base import run
 from phonepose.replay import replay
@@ -158,3 +160,52 @@ def test_a_distance_that_went_nowhere_counts_the_error_across_it() -> None:
     assert bounds.distance_sigma(np.array([1.0, 0.0, 0.0]), covariance) == pytest.approx(
         0.01, rel=1e-3
     )
+
+
+def test_a_turn_in_place_is_told_from_a_move_by_its_acceleration_and_its_distance() -> None:
+    covariance = np.eye(3) * 0.03**2
+    turn = {"turned": math.pi, "covariance": covariance, "settings": SETTINGS}
+    assert bounds.turned_in_place(
+        peak_acceleration=0.08, displacement=np.array([0.03, -0.02, 0.0]), **turn
+    )
+    # A move the sensors can tell from none (3.5 σ), or one that accelerated like a hand's move.
+    assert not bounds.turned_in_place(
+        peak_acceleration=0.08, displacement=np.array([0.105, 0.0, 0.0]), **turn
+    )
+    assert not bounds.turned_in_place(
+        peak_acceleration=0.5, displacement=np.array([0.01, 0.0, 0.0]), **turn
+    )
+    # A move that hardly turned is a move, however small.
+    assert not bounds.turned_in_place(
+        turned=0.2,
+        peak_acceleration=0.05,
+        displacement=np.zeros(3),
+        covariance=covariance,
+        settings=SETTINGS,
+    )
+    assert not bounds.turned_in_place(
+        peak_acceleration=0.05, displacement=np.zeros(3), **{**turn, "covariance": np.zeros((3, 3))}
+    )
+
+
+def test_a_phone_turned_in_place_stays_where_it_was_and_a_turning_move_is_measured() -> None:
+    turned, moved = [], []
+    for seed in range(1000, 1005):
+        arm = np.asarray(sim.draw_lever_arm(seed))
+        recording = simulate_family("rotation_in_place", seed=seed, lever_arm=arm)
+        result = replay(recording, DEFAULT, lever_arm=arm)
+        assert recording.truth.position is not None
+        turned.append(
+            float(np.linalg.norm(result.trajectory.position[-1] - truth_end(recording.truth)))
+        )
+        assert len(result.segments) == 1 and "unresolved" not in result.segments[0]
+        # The 50 cm move that turns 90° on its way is measured, not held.
+        recording = simulate_family("tape_turn", seed=seed, lever_arm=arm)
+        result = replay(recording, DEFAULT, lever_arm=arm)
+        moved.append(
+            float(np.linalg.norm(result.trajectory.position[-1] - truth_end(recording.truth)))
+        )
+        assert result.segments[0]["distance_m"] > 0.4
+    # Before the turn-in-place rule: 2.3 cm median (bench lever-arm); the hand's sway is left.
+    assert float(np.median(turned)) < 0.01
+    assert float(np.median(moved)) < 0.06

@@ -70,6 +70,24 @@ class BoundSettings:
     # across its axes (six-face fits on seeds 0–39: 80 % within 1σ with the full share, 74 %
     # with half).
     calibrated_turn_share: float = 0.5  # –
+    # A turn in place: a move that turned the phone by at least turn_minimum, whose velocity,
+    # solved, never changed faster than turn_acceleration over turn_window s, and whose
+    # displacement is within turn_farthest and a χ² of turn_chi_square (3 axes, 95 %) of none,
+    # is the hand turning the phone where it was. Its displacement as solved (a few cm: what
+    # the hand's sway in the two rests leaves of the velocity, times the move's seconds) is
+    # the sensors' doubt, not a motion: the position is held, with σ = turn_sigma per axis,
+    # what the hand's sway moved the phone between the two rests' edges (per-axis RMS
+    # 1.7–2.0 mm over the 77 rotations in place of seeds 0–99 of five families).
+    # On seeds 0–39 of the accuracy moves and the families every rotation in place stayed
+    # under 0.10 m/s², 9 cm and 7.8; every other move that turned 45° or more reached
+    # 0.5 m/s² and 50. A move of a few centimetres made while turning the phone in place is
+    # taken for a turn.
+    turn_minimum: float = 0.8  # rad (≈ 45°), turned about any axis during the move
+    turn_acceleration: float = 0.15  # m/s², the largest solved velocity change rate
+    turn_window: float = 0.5  # s, over which that rate is taken (a tremor cycle and more)
+    turn_farthest: float = 0.1  # m, the largest solved displacement of a turn
+    turn_sigma: float = 0.002  # m, per axis
+    turn_chi_square: float = 7.81  # –, d Σ⁻¹ d of the solved displacement
 
     def calibrated(self) -> BoundSettings:
         """These settings for a tracker whose accelerometer is calibrated."""
@@ -183,6 +201,28 @@ def bound_move(
     diagonal = np.diag_indices(3)
     floored[diagonal] = np.maximum(floored[diagonal], settings.sigma_floor**2)
     return MoveBound(np.ones(3), floored, None)
+
+
+def turned_in_place(
+    *,
+    turned: float,
+    peak_acceleration: float,
+    displacement: Array,
+    covariance: Array,
+    settings: BoundSettings,
+) -> bool:
+    """Whether a solved move is a turn in place (see ``BoundSettings``): ``turned`` rad,
+    ``peak_acceleration`` m/s² (the solved velocity's fastest change), the displacement (m) and
+    its covariance (m²)."""
+    if turned < settings.turn_minimum or not peak_acceleration <= settings.turn_acceleration:
+        return False
+    if not float(np.linalg.norm(displacement)) <= settings.turn_farthest:
+        return False
+    try:
+        distance = float(displacement @ np.linalg.solve(covariance, displacement))
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.isfinite(distance) and distance <= settings.turn_chi_square)
 
 
 def held_note(elapsed: float, settings: BoundSettings, *, rested: bool) -> str | None:

@@ -63,7 +63,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
             "eskf",
-            version="eskf-5",
+            version="eskf-6",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,

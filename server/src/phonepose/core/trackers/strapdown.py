@@ -35,6 +35,7 @@ from phonepose.core.bounds import (
     dead_reckoning_weight,
     held_note,
     turn_variance,
+    turned_in_place,
 )
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
 from phonepose.core.move_smoother import SmootherSettings, smooth_move
@@ -143,6 +144,18 @@ class StrapdownSettings:
     offline_tilt: bool = False
     # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
     bounds: BoundSettings | None = None
+
+
+def _peak_rate(t: Array, velocity: Array, window: float) -> float:
+    """The largest |v(t + window) − v(t)| / window over the samples (m/s², 0 when shorter)."""
+    later = np.searchsorted(t, t + window, side="left")
+    inside = later < t.shape[0]
+    if not np.any(inside):
+        return 0.0
+    k = np.flatnonzero(inside)
+    change = velocity[later[k]] - velocity[k]
+    elapsed = (t[later[k]] - t[k])[:, None]
+    return float(np.max(np.linalg.norm(change / elapsed, axis=1)))
 
 
 class _Imufusion:
@@ -1036,6 +1049,16 @@ class StrapdownTracker(Tracker):
             settings=bounds,
         )
         if bound.unresolved is None:
+            if turned_in_place(
+                turned=tilt_turned + yaw_turned,
+                peak_acceleration=_peak_rate(self._t[rows], velocity, bounds.turn_window),
+                displacement=relative[-1],
+                covariance=bound.covariance,
+                settings=bounds,
+            ):
+                self._position[rows] = base
+                self._velocity[rows] = 0.0
+                return np.eye(3) * bounds.turn_sigma**2, None
             self._position[rows] = base + relative
             self._velocity[rows] = velocity
             return bound.covariance, None
