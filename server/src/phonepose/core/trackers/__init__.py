@@ -63,13 +63,16 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
             "eskf",
-            version="eskf-6",
+            version="eskf-7",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
             smoother=ESKF_SMOOTHER,
             bounds=BoundSettings(),
             end_rest=0.3,
+            # Hand-held rests of half a second keep a window: 0.08 s trimmed at each end, not
+            # the generic 0.15 (seeds 0–99: semicircle p90 17.1 → 11.8 cm, 1 m p90 5.9 → 4.6 cm).
+            edge_margin=0.08,
             split_speed=0.05,
             offline_tilt=True,
         ),
