@@ -10,8 +10,26 @@ step, which then equals the true ``gyroscope · dt``, so the integrated angle is
 the jitter. The accelerometer filter time constants are only approximately respected under
 jitter; they are seconds long, so that is harmless.
 
+The phone's own OS orientation (``Samples.os_orientation``, what ``deviceorientation`` or
+``deviceorientationabsolute`` report), when the samples carry it, anchors the estimate:
+
+- heading: the OS frame's north (its y axis) expressed in the device frame is given to VQF as a
+  magnetometer reading, so VQF's 9D heading correction (time constant ``tau_heading``) pulls the
+  gyro-integrated heading onto the OS's: the estimate's world frame is then the OS earth frame
+  (x east, y north for an absolute orientation; an arbitrary but gyro-stable yaw origin for a
+  relative one). The pseudo-field has a constant norm and no dip, so VQF never rejects it.
+- tilt: the estimate is turned about a horizontal world axis toward the OS's tilt through a
+  first-order low-pass of their difference whose time constant grows with the rotation rate,
+  ``tilt_tau · (1 + |ω| / tilt_rate)``: at walking rates it follows the OS (whose tilt is
+  2.2–2.4° RMS on the real walks where VQF online keeps 5.4–6.2°), on fast turns it keeps the
+  gyro-integrated tilt, where the OS lags (tuned on the simulated families, seeds 0–7, and the
+  three real walks).
+
+Samples without an OS orientation give VQF's 6D estimate, as before. The anchor is a function of
+the samples alone (VQF's state and the low-pass's), so it does not depend on how blocks are cut.
+
 Frames: input device frame (m/s², rad/s); output quaternion [w, x, y, z] device → world, world
-z up with VQF's arbitrary initial heading.
+z up with VQF's arbitrary initial heading (or the OS's, anchored).
 """
 
 from __future__ import annotations
@@ -21,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import vqf
 
+from phonepose.core import quaternion as quat
 from phonepose.core.quaternion import Array
 
 NOMINAL_SAMPLE_TIME = 1.0 / 60.0  # s, the browser's usual rate
@@ -44,12 +63,32 @@ def sample_time_for(t: Array) -> float:
     return median
 
 
+NORTH = np.array([0.0, 1.0, 0.0])  # the OS earth frame's north (y), x east, z up
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def _present(os_orientation: Array | None) -> Array | None:
+    """Rows (bool) with a finite, non-zero OS orientation, or None when there is none."""
+    if os_orientation is None:
+        return None
+    q = np.asarray(os_orientation, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] == 0:
+        return None
+    ok = np.all(np.isfinite(q), axis=1)
+    ok[ok] = np.einsum("ij,ij->i", q[ok], q[ok]) > 1e-12
+    return ok if bool(ok.any()) else None
+
+
 @dataclass(frozen=True)
 class OrientationSettings:
     sample_time: float = NOMINAL_SAMPLE_TIME  # s, the Ts VQF is built with
     tau_accelerometer: float = 3.0  # s, VQF's accelerometer correction time constant
     rest_bias_estimation: bool = True  # VQF's gyro-bias estimation at rest
     motion_bias_estimation: bool = True  # VQF's gyro-bias estimation while moving
+    os_anchor: bool = True  # the OS orientation, when the samples carry it, anchors the estimate
+    tau_heading: float = 3.0  # s, VQF's magnetometer time constant for the OS's north
+    tilt_tau: float = 0.03  # s, the OS tilt's low-pass time constant when still
+    tilt_rate: float = 0.5  # rad/s, the rotation rate at which that time constant doubles
 
 
 @dataclass(frozen=True)
@@ -57,6 +96,7 @@ class OrientationBlock:
     orientation: Array  # (N, 4) device → world
     gyroscope_bias: Array  # (N, 3) rad/s, VQF's estimate after each sample
     rest: Array  # (N,) bool, VQF's own rest flag
+    anchored: Array  # (N,) bool, the OS orientation anchored this sample (or one before it)
 
 
 class FusedOrientation:
@@ -70,10 +110,24 @@ class FusedOrientation:
             tauAcc=s.tau_accelerometer,
             restBiasEstEnabled=s.rest_bias_estimation,
             motionBiasEstEnabled=s.motion_bias_estimation,
+            tauMag=s.tau_heading,
         )
         self._last_t: float | None = None
+        self._anchored = False  # an OS orientation was seen: VQF's 9D output from then on
+        self._tilt = (0.0, 0.0)  # rad, world frame: the low-passed turn toward the OS's tilt
 
-    def update(self, t: Array, gyroscope: Array, accelerometer: Array) -> OrientationBlock:
+    @property
+    def anchored(self) -> bool:
+        """Has the OS orientation anchored the estimate (any sample so far)?"""
+        return self._anchored
+
+    def update(
+        self,
+        t: Array,
+        gyroscope: Array,
+        accelerometer: Array,
+        os_orientation: Array | None = None,
+    ) -> OrientationBlock:
         t = np.asarray(t, dtype=np.float64)
         previous = t[0] if self._last_t is None else self._last_t
         # np.diff(t, prepend=previous) clipped to [0, MAX_STEP], in fewer array operations
@@ -87,28 +141,96 @@ class FusedOrientation:
         if not np.isfinite(gyro).all():
             gyro = np.nan_to_num(gyro)
         scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
-        out = self._filter.updateBatch(scaled, np.ascontiguousarray(accelerometer, np.float64))
-        # The bias VQF estimates is of the scaled rate; at a steady rate that is the true one.
+        accelerometer = np.ascontiguousarray(accelerometer, np.float64)
+        present = _present(os_orientation) if self.settings.os_anchor else None
+        if present is None and not self._anchored:
+            out = self._filter.updateBatch(scaled, accelerometer)
+            n = t.shape[0]
+            # The bias VQF estimates is of the scaled rate; at a steady rate that is the true one.
+            return OrientationBlock(
+                orientation=np.asarray(out["quat6D"]),
+                gyroscope_bias=np.asarray(out["bias"]),
+                rest=np.asarray(out["restDetected"], dtype=bool),
+                anchored=np.zeros(n, dtype=bool),
+            )
+        assert os_orientation is not None or present is None
+        n = t.shape[0]
+        q_os = np.zeros((n, 4))
+        valid = np.zeros(n, dtype=bool) if present is None else present
+        if present is not None:
+            q_os[valid] = quat.normalize(np.asarray(os_orientation, np.float64)[valid])
+        # A zero vector is no magnetometer reading for VQF: rows without the OS's are skipped.
+        north = np.zeros((n, 3))
+        north[valid] = quat.rotate(quat.conjugate(q_os[valid]), NORTH)
+        out = self._filter.updateBatch(scaled, accelerometer, np.ascontiguousarray(north))
+        # Before the first OS row VQF's heading offset is zero: quat9D equals quat6D there.
+        orientation = np.asarray(out["quat9D"])
+        anchored: Array = np.asarray(self._anchored | (np.cumsum(valid) > 0))
+        self._anchored = bool(anchored[-1])
+        # Rows before the first OS row stay VQF's 6D output, bit for bit, however cut.
+        rows = np.flatnonzero(anchored)
+        if rows.size:
+            first = int(rows[0])
+            orientation = orientation.copy()
+            orientation[first:] = self._toward_os_tilt(
+                orientation[first:], q_os[first:], valid[first:], dt[first:], gyro[first:]
+            )
         return OrientationBlock(
-            orientation=np.asarray(out["quat6D"]),
+            orientation=orientation,
             gyroscope_bias=np.asarray(out["bias"]),
             rest=np.asarray(out["restDetected"], dtype=bool),
+            anchored=np.asarray(anchored, dtype=bool),
         )
+
+    def _toward_os_tilt(
+        self, orientation: Array, q_os: Array, valid: Array, dt: Array, gyro: Array
+    ) -> Array:
+        """``orientation`` turned about horizontal world axes by the low-passed difference
+        between its tilt and the OS's (held over rows without the OS's)."""
+        s = self.settings
+        # The OS's up (device frame) in the estimate's world, and the small turn taking it to z.
+        up = quat.rotate(orientation, quat.rotate(quat.conjugate(q_os), UP))
+        target_x, target_y = up[:, 1], -up[:, 0]  # (up × z): x, y; its z part is 0
+        speed = np.sqrt(np.add.reduce(gyro * gyro, axis=1))
+        gain = np.minimum(1.0, dt / (s.tilt_tau * (1.0 + speed / s.tilt_rate)))
+        turn = np.zeros((orientation.shape[0], 3))
+        x, y = self._tilt
+        tx, ty, g, ok = target_x.tolist(), target_y.tolist(), gain.tolist(), valid.tolist()
+        for k in range(len(g)):
+            if ok[k]:
+                x += g[k] * (tx[k] - x)
+                y += g[k] * (ty[k] - y)
+            turn[k, 0], turn[k, 1] = x, y
+        self._tilt = (x, y)
+        return quat.normalize(quat.multiply(quat.from_rotation_vector(turn), orientation))
 
 
 def offline(
-    t: Array, gyroscope: Array, accelerometer: Array, settings: OrientationSettings
+    t: Array,
+    gyroscope: Array,
+    accelerometer: Array,
+    settings: OrientationSettings,
+    os_orientation: Array | None = None,
 ) -> Array:
     """VQF's offline estimate (forward and backward over the whole recording) of every
     sample: (N, 4) device → world. The gyro is scaled by dt / Ts as in
-    :class:`FusedOrientation`."""
+    :class:`FusedOrientation`. With an OS orientation (and ``os_anchor``), its north is the
+    magnetometer reading of VQF's 9D estimate, as online: the heading is the OS's, smoothed
+    both ways (the tilt is the 6D one: VQF's heading correction does not touch it)."""
     dt = np.minimum(np.maximum(np.diff(t, prepend=t[0]), 0.0), MAX_STEP)
     gyro = np.nan_to_num(np.asarray(gyroscope, dtype=np.float64))
     scaled = np.ascontiguousarray(gyro * (dt / settings.sample_time)[:, None])
-    out = vqf.offlineVQF(
-        scaled,
-        np.ascontiguousarray(accelerometer, np.float64),
-        None,
-        settings.sample_time,
+    accelerometer = np.ascontiguousarray(accelerometer, np.float64)
+    present = _present(os_orientation) if settings.os_anchor else None
+    if present is None:
+        out = vqf.offlineVQF(scaled, accelerometer, None, settings.sample_time)
+        return np.asarray(out["quat6D"])
+    assert os_orientation is not None
+    north = np.zeros((t.shape[0], 3))
+    q_os = quat.normalize(np.asarray(os_orientation, np.float64)[present])
+    north[present] = quat.rotate(quat.conjugate(q_os), NORTH)
+    params = {"tauAcc": settings.tau_accelerometer, "tauMag": settings.tau_heading}
+    out9 = vqf.offlineVQF(
+        scaled, accelerometer, np.ascontiguousarray(north), settings.sample_time, params
     )
-    return np.asarray(out["quat6D"])
+    return np.asarray(out9["quat9D"])

@@ -63,7 +63,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
         _strapdown(
             "eskf",
-            version="eskf-5",
+            version="eskf-6",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
@@ -77,7 +77,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
     "smoother": (
         "VQF orientation from gyro and accelerometer, hand-robust rests, each move "
         "corrected by a MAP drift model (accelerometer bias, tilt, noise) with 1σ",
-        _strapdown("smoother", orientation="vqf", correction="map"),
+        _strapdown("smoother", version="2", orientation="vqf", correction="map"),
     ),
     "smoother-os": (
         "the same with the phone OS's orientation instead of the server's fusion",

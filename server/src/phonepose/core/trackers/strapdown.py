@@ -255,6 +255,9 @@ class StrapdownTracker(Tracker):
         self._accelerometer_raw = np.zeros((0, 3))  # m/s², as received
         self._orientation_world = np.zeros((0, 4))  # the running filter's, device → world
         self._orientation_final = np.zeros((0, 4))  # held at rests, two-sided in moves
+        self._anchored = np.zeros(0, dtype=bool)  # the OS orientation anchors the heading
+        self._block_anchored = np.zeros(0, dtype=bool)
+        self._os_orientation = np.zeros((0, 4))  # as received (NaN rows: none)
         self._position = np.zeros((0, 3))  # m, world: final where settled, else provisional
         self._velocity = np.zeros((0, 3))
         self._flags = np.zeros(0, dtype=bool)  # rest flags of every sample so far
@@ -289,6 +292,38 @@ class StrapdownTracker(Tracker):
     def orientation_source(self) -> str:
         return "os" if self.settings.orientation == "os" else "fusion"
 
+    @property
+    def heading_source(self) -> str:
+        """``os`` when the OS orientation anchored the heading (or is the orientation), else
+        ``gyroscope``."""
+        if self.settings.orientation == "os":
+            return "os"
+        anchored = self._vqf is not None and self._imufusion is None and self._vqf.anchored
+        return "os" if anchored else "gyroscope"
+
+    def _anchor_heading(self, first: int, last: int) -> None:
+        """A solved move's final orientations [first, last] turned about the vertical by the
+        heading they disagree with the running filter's at the rest after (``last``), linearly
+        in time from none at ``first``; the rest after by all of it. Only where the OS
+        orientation anchors the running filter's heading (``core.orientation``): the move's
+        gyro integration then drifts back onto the OS's heading at every rest, as the live
+        poses do. Positions are kept (a move of seconds turns them by a fraction of a degree)."""
+        if not self._anchored[last]:
+            return
+        difference = quat.multiply(
+            self._orientation_world[last], quat.conjugate(self._orientation_final[last])
+        )
+        heading = 2.0 * float(np.arctan2(difference[3], difference[0]))
+        span = float(self._t[last] - self._t[first])
+        rows = slice(first, last + 1)
+        weight = (self._t[rows] - self._t[first]) / span if span > 0 else np.ones(last - first + 1)
+        turn = quat.from_axis_angle(UP, weight * heading)
+        self._orientation_final[rows] = quat.multiply(turn, self._orientation_final[rows])
+        after = self._orientation_final[last + 1 : self._n]
+        self._orientation_final[last + 1 : self._n] = _turned(
+            quat.from_axis_angle(UP, heading), after
+        )
+
     def _orientation(self, samples: Samples, calibrated: Array) -> tuple[Array, Array]:
         """Device → world and a gyro bias estimate (rad/s); fusions level on the *calibrated*
         accelerometer. Sources without a bias estimate report zero."""
@@ -303,7 +338,8 @@ class StrapdownTracker(Tracker):
             bias = self._vqf.update(samples.t, samples.gyroscope, calibrated).gyroscope_bias
             corrected = samples.gyroscope - bias
             return self._imufusion.update(samples.t, corrected, calibrated), bias
-        block = self._vqf.update(samples.t, samples.gyroscope, calibrated)
+        block = self._vqf.update(samples.t, samples.gyroscope, calibrated, samples.os_orientation)
+        self._block_anchored = block.anchored
         return block.orientation, block.gyroscope_bias
 
     def _rest_flags(self, samples: Samples, force_world: Array) -> Array:
@@ -500,6 +536,7 @@ class StrapdownTracker(Tracker):
         """Append a block: its orientation, world-frame force and rest flags."""
         s = self.settings
         calibrated = (samples.accelerometer - s.bias) @ s.gain.T
+        self._block_anchored = np.zeros(len(samples), dtype=bool)
         orientation, gyroscope_bias = self._orientation(samples, calibrated)
         rotation = _matrices(orientation)
         force_world = np.einsum("nij,nj->ni", rotation, calibrated)
@@ -519,6 +556,8 @@ class StrapdownTracker(Tracker):
                 "_accelerometer_raw": samples.accelerometer,
                 "_orientation_world": orientation,
                 "_orientation_final": orientation,
+                "_anchored": self._block_anchored,
+                "_os_orientation": samples.os_orientation,
                 "_position": 0.0,
                 "_velocity": 0.0,
             }
@@ -565,7 +604,8 @@ class StrapdownTracker(Tracker):
         )
 
     def _offline_tilt(self) -> None:
-        """The stored run's tilt from VQF's offline estimate, its heading kept.
+        """The stored run's tilt from VQF's offline estimate, its heading kept (or, where the
+        OS orientation anchors the heading, VQF's offline estimate anchored the same way).
 
         With the whole recording at hand, VQF run forward and backward levels better than
         any causal filter and than the smoother's own propagation on fast turns and on walks
@@ -573,6 +613,15 @@ class StrapdownTracker(Tracker):
         orientation is turned about the world's vertical only (the twist about z of the
         difference), so the heading, and so every position, stays the tracker's."""
         t = self._t
+        if self._anchored.any():
+            # The OS orientation anchored the heading: VQF offline with the OS's north (its
+            # 9D estimate) gives the heading as well, smoothed both ways (real walks: 2.6–3.7°
+            # total where the running filter's heading with the offline tilt kept 3.6–4.6°).
+            offline = orientation_filter.offline(
+                t, self._gyroscope, self._calibrated, self.settings.vqf, self._os_orientation
+            )
+            self._orientation_final[1:] = offline[1:]
+            return
         offline = orientation_filter.offline(
             t, self._gyroscope, self._calibrated, self.settings.vqf
         )
@@ -843,6 +892,7 @@ class StrapdownTracker(Tracker):
             self._orientation_final[hold_from:first] = level(held, start_mean)
             self._orientation_final[move] = orientation
             self._orientation_final[next_start:] = orientation[-1]
+            self._anchor_heading(first, next_start)
             rotation = quat.to_matrix(orientation)
             force = np.einsum("nij,nj->ni", rotation, self._calibrated[move])
             # Levelled at both rests: the offsets are vertical, |mean reading| − g.
@@ -974,6 +1024,7 @@ class StrapdownTracker(Tracker):
         self._orientation_final[begin:a] = start_orientation
         self._orientation_final[a : next_start + 1] = move.orientation[: next_start - a + 1]
         self._orientation_final[next_start:] = move.orientation[next_start - a]
+        self._anchor_heading(first, next_start)
         local = slice(first - a, next_start - a + 1)
         covariance, unresolved = self._write_move(
             first,
