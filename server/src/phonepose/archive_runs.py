@@ -167,6 +167,7 @@ def compute_run(archive: Archive, *, trial_id: str, tracker: str) -> dict[str, A
         "calibration_id": calibration_id,
         "samples": len(recording.samples),
         "orientation_source": result.orientation_source,
+        "heading": result.heading,
         # What the trajectory is of: the viewer's model turns about that point of the phone.
         "point": lever_arm.SENSOR_POINT_KEY if arm is None else lever_arm.REFERENCE_POINT_KEY,
         "trajectory": {

@@ -908,6 +908,8 @@ class AccuracyResult:
     window_investigation: list[dict[str, Any]]
     datasets: dict[str, Any] = field(default_factory=dict)
     families: dict[str, Any] = field(default_factory=dict)
+    # The recordings with an OS orientation: every estimate beside the OS's (bench_orientation).
+    orientation: dict[str, Any] = field(default_factory=dict)
 
 
 def _requirements(
@@ -1035,6 +1037,14 @@ def run_accuracy(
             "recordings": run_datasets(datasets, names),
         }
         log.info("real recordings in %.1f s", time.perf_counter() - started)
+    if datasets is not None and datasets.is_dir():
+        from phonepose import bench_orientation  # it builds on this module's metrics
+
+        started = time.perf_counter()
+        rows = bench_orientation.run(datasets)
+        headers, cells = bench_orientation.table(rows)
+        result.orientation = {"headers": headers, "rows": cells, "recordings": rows}
+        log.info("orientation against the OS's in %.1f s", time.perf_counter() - started)
     started = time.perf_counter()
     result.families = _families(seeds, datasets if datasets is not None else None)
     log.info("families and real recordings in %.1f s", time.perf_counter() - started)
@@ -1330,7 +1340,18 @@ def human_report(result: AccuracyResult) -> str:
             text_table(result.families["headers"], result.families["rows"]),
             "",
         ]
+    if result.orientation.get("rows"):
+        parts += [
+            "Orientation on the real recordings with the phone OS's own orientation: tilt RMS / "
+            "total orientation RMS after the best constant yaw offset (°)",
+            text_table(result.orientation["headers"], result.orientation["rows"]),
+            "",
+        ]
     parts += ["Requirements", *_verdict_lines(result), *_family_verdicts(result)]
+    if result.orientation.get("recordings"):
+        from phonepose import bench_orientation
+
+        parts += bench_orientation.verdict_lines(result.orientation["recordings"])
     return "\n".join(parts) + "\n"
 
 
@@ -1447,6 +1468,20 @@ def write_report(result: AccuracyResult, folder: Path) -> None:
             lines += [REAL_RECORDINGS_NOTE, ""]
         if title.startswith("The seed tracker on perfect sensors"):
             lines += [window_explanation(result.window_investigation), ""]
+    if result.orientation.get("rows"):
+        from phonepose import bench_orientation
+
+        lines += [
+            "## Orientation against the phone OS's own (real recordings with os_q)",
+            "",
+            markdown_table(result.orientation["headers"], result.orientation["rows"]),
+            "",
+            *[
+                f"- {line}"
+                for line in bench_orientation.verdict_lines(result.orientation["recordings"])
+            ],
+            "",
+        ]
     lines += ["## Histograms of the 16 semicircle trials (thesis figs. 6.2.1–6.2.4)", ""]
     trials = dict(result.thesis["trials"])
     trials_thesis = [

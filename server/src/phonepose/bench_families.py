@@ -101,10 +101,13 @@ def vqf_tilts(recording: Recording) -> tuple[float | None, float | None]:
 
 
 def _live_tilt(recording: Recording) -> float | None:
-    """The default tracker's live orientation is its running filter's (VQF, project settings)."""
+    """The default tracker's live orientation is its running filter's (VQF, project settings,
+    anchored by the OS orientation when the samples carry it)."""
     samples = recording.samples
     settings = OrientationSettings(sample_time=sample_time_for(samples.t))
-    running = FusedOrientation(settings).update(samples.t, samples.gyroscope, samples.accelerometer)
+    running = FusedOrientation(settings).update(
+        samples.t, samples.gyroscope, samples.accelerometer, samples.os_orientation
+    )
     return _tilt(running.orientation, recording.truth.orientation)
 
 

@@ -40,6 +40,7 @@ from phonepose import protocol
 from phonepose.archive import Archive, ArchiveError, TrialWriter, commit, commit_mode_available
 from phonepose.core import lever_arm, trackers
 from phonepose.core.calibration import AccelerometerCalibration
+from phonepose.core.orientation import q_reference_of
 from phonepose.core.samples import Samples
 from phonepose.live_calibrations import (
     calibration_for,
@@ -548,7 +549,9 @@ class Hub:
         truth = meta.get("truth")
         trial = Trial(
             writer=writer,
-            spec=_spec(trial_id, phone.phone_id, name, calibration, truth, arm),
+            spec=_spec(
+                trial_id, phone.phone_id, name, calibration, truth, arm, q_reference_of(meta)
+            ),
             kind=str(meta.get("kind") or "trial"),
             truth=truth if isinstance(truth, dict) else None,
             calibration_id=meta.get("calibration_id"),
@@ -632,12 +635,15 @@ class Hub:
                 truth=truth,
                 calibration_id=calibration_id,
                 hidden_intervals=[],
+                q_reference=message.q_reference,
             )
         except ArchiveError as error:
             raise ProtocolError("storage", str(error)) from None
         phone.trial = Trial(
             writer=writer,
-            spec=_spec(writer.trial_id, phone.phone_id, name, calibration, truth, arm),
+            spec=_spec(
+                writer.trial_id, phone.phone_id, name, calibration, truth, arm, message.q_reference
+            ),
             kind=message.kind,
             truth=truth,
             calibration_id=calibration_id,
@@ -1129,9 +1135,11 @@ def _spec(
     calibration: AccelerometerCalibration | None,
     truth: dict[str, Any] | None,
     arm: list[float] | None = None,
+    q_reference: str | None = None,
 ) -> TrialSpec:
     return TrialSpec(
         lever_arm=arm,
+        q_reference=q_reference,
         trial_id=trial_id,
         phone_id=phone_id,
         tracker_name=tracker_name,

@@ -178,6 +178,12 @@ class TrialStart(_Message):
         description="m, kind lever_arm: the phone's width as the user gave it (checked against "
         "the distance between the two corners turned about)",
     )
+    q_reference: Literal["absolute", "relative"] | None = Field(
+        default=None,
+        description="what the samples' q is, for the whole trial: absolute (the earth frame's y "
+        "is north: deviceorientationabsolute, or iOS's webkitCompassHeading), relative (the "
+        "yaw origin is arbitrary: deviceorientation), or null (not said, or no q)",
+    )
 
 
 class Batch(_Message):

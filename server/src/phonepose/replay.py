@@ -28,7 +28,12 @@ from phonepose.core.lever_arm import (
     SENSOR_POINT_KEY,
     with_lever_arm,
 )
-from phonepose.core.orientation import FusedOrientation, sample_time_for
+from phonepose.core.orientation import (
+    FusedOrientation,
+    heading_text,
+    q_reference_of,
+    sample_time_for,
+)
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import RestDetector, rest_intervals
 from phonepose.core.samples import Recording, Samples
@@ -49,12 +54,19 @@ class Replay:
     trajectory: Poses  # start frame
     segments: list[dict[str, Any]]
     lever_arm: Array | None = None  # m, device frame: the sensor's offset from the point tracked
+    heading_source: str = "gyroscope"  # the tracker's: "os" (the OS orientation's) or "gyroscope"
+
+    @property
+    def heading(self) -> str:
+        """Where the heading came from, in words (``core.orientation.heading_text``)."""
+        return heading_text(self.heading_source, q_reference_of(self.samples.metadata))
 
     def summary(self) -> dict[str, Any]:
         t = self.samples.samples.t
         return {
             "tracker": self.tracker,
             "orientation_source": self.orientation_source,
+            "heading": self.heading,
             "samples": len(self.samples.samples),
             "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
             "final_position_m": [float(v) for v in self.trajectory.position[-1]],
@@ -166,4 +178,5 @@ def replay(
         trajectory=poses,
         segments=[_segment_json(s, t, frame) for s in segments],
         lever_arm=None if lever_arm is None else np.asarray(lever_arm, dtype=np.float64),
+        heading_source=tracker.heading_source,
     )

@@ -46,6 +46,7 @@ from phonepose.core import trackers
 from phonepose.core.bounds import distance_sigma
 from phonepose.core.calibration import GRAVITY
 from phonepose.core.lever_arm import REFERENCE_POINT_KEY, SENSOR_POINT_KEY, with_lever_arm
+from phonepose.core.orientation import heading_text
 from phonepose.core.samples import Samples
 from phonepose.core.trackers.base import (
     Correction,
@@ -108,6 +109,8 @@ class TrialSpec:
     # m, device frame: the accelerometer's offset from the reference point (core.lever_arm);
     # None: no fit, the poses are of the sensor as before
     lever_arm: list[float] | None = None
+    # What the samples' OS orientation is: "absolute" (north), "relative", or None (not said).
+    q_reference: str | None = None
 
     @property
     def point(self) -> str:
@@ -375,6 +378,7 @@ class TrialTracking:
             "truth": truth,
             "error_m": None if error is None else round(error, 5),
             "notes": self.tracker.notes,
+            "heading": heading_text(self.tracker.heading_source, self.spec.q_reference),
             "point": self.spec.point,
             "lever_arm_m": self.spec.lever_arm,
         }

@@ -552,6 +552,10 @@ class LeverArmTracker(Tracker):
     def orientation_source(self) -> str:
         return self.inner.orientation_source
 
+    @property
+    def heading_source(self) -> str:
+        return self.inner.heading_source
+
     def update(self, samples: Samples) -> Update:
         return self.inner.update(self.compensation.apply(samples))
 

@@ -34,6 +34,7 @@ z up with VQF's arbitrary initial heading (or the OS's, anchored).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +78,32 @@ def _present(os_orientation: Array | None) -> Array | None:
     ok = np.all(np.isfinite(q), axis=1)
     ok[ok] = np.einsum("ij,ij->i", q[ok], q[ok]) > 1e-12
     return ok if bool(ok.any()) else None
+
+
+Q_REFERENCES = ("absolute", "relative")  # what a trial's OS orientation is (protocol q_reference)
+
+
+def q_reference_of(metadata: Mapping[str, object]) -> str | None:
+    """A recording's or trial's ``q_reference`` ("absolute", "relative"), or None."""
+    value = metadata.get("q_reference")
+    return value if isinstance(value, str) and value in Q_REFERENCES else None
+
+
+def heading_text(source: str, reference: str | None) -> str:
+    """Where a trial's heading came from, in words (the result, the trial page, the viewer).
+
+    ``source``: a tracker's ``heading_source`` (``os`` or ``gyroscope``); ``reference``: what
+    the samples' OS orientation is (``q_reference``)."""
+    if source != "os":
+        return (
+            "heading: gyroscope only (no OS orientation): it drifts with the gyro's residual "
+            "bias, and its zero is the start's"
+        )
+    if reference == "absolute":
+        return "heading: OS absolute (north)"
+    if reference == "relative":
+        return "heading: OS relative (gyro-stable, its zero arbitrary)"
+    return "heading: OS orientation (absolute or relative: not stated)"
 
 
 @dataclass(frozen=True)

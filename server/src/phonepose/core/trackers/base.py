@@ -110,6 +110,11 @@ class Tracker(ABC):
         """Where the orientation comes from: ``os`` or the server's ``fusion``."""
         return "fusion"
 
+    @property
+    def heading_source(self) -> str:
+        """Where the heading comes from: ``os`` (the OS orientation's) or ``gyroscope``."""
+        return "os" if self.orientation_source == "os" else "gyroscope"
+
     @abstractmethod
     def update(self, samples: Samples) -> Update:
         """Poses of these samples (which follow every sample given before)."""
