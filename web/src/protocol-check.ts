@@ -115,7 +115,7 @@ function check(data: Json): void {
       if (data["trial_id"] != null && data["device_token"] == null) throw new DeviceTokenMissing();
       return;
     case "trial_start": {
-      only(data, ["type", "name", "kind", "tracker", "truth", "calibration_id"]);
+      only(data, ["type", "name", "kind", "tracker", "truth", "calibration_id", "q_reference"]);
       optionalString(data, "name", 200);
       const kind = data["kind"];
       if (kind !== undefined && kind !== "trial" && kind !== "calibration" && kind !== "measure") {
@@ -124,6 +124,15 @@ function check(data: Json): void {
       if (data["tracker"] !== null) optionalString(data, "tracker", 64, IDENTIFIER);
       if (data["calibration_id"] !== null) optionalString(data, "calibration_id", 64, IDENTIFIER);
       truth(data["truth"]);
+      const reference = data["q_reference"];
+      if (
+        reference !== undefined &&
+        reference !== null &&
+        reference !== "absolute" &&
+        reference !== "relative"
+      ) {
+        throw new Invalid("q_reference: absolute, relative or null");
+      }
       return;
     }
     case "visibility": {

@@ -76,7 +76,16 @@ export interface TrialStartMessage {
   calibration_id?: string | null;
   /** m, kind lever_arm: the phone's width as the user gave it (a check of the fit). */
   phone_width_m?: number;
+  /**
+   * What the samples' q is for the whole trial: "absolute" (earth y is north:
+   * deviceorientationabsolute, or iOS's webkitCompassHeading), "relative" (deviceorientation: the
+   * yaw origin is arbitrary), or null/absent (not said, or no q).
+   */
+  q_reference?: QReference | null;
 }
+
+/** What a trial's OS orientation (the samples' q) is referenced to. */
+export type QReference = "absolute" | "relative";
 
 /** The page was hidden or shown; t on the sample clock (s). */
 export interface VisibilityMessage {
@@ -226,6 +235,8 @@ export interface TrialResult {
   point?: TrackedPoint;
   /** The pose note that ended each held or uncertain stretch (absent from older servers). */
   notes?: string[];
+  /** Where the heading came from, in words ("heading: OS absolute (north)"; absent from older servers). */
+  heading?: string;
 }
 
 /** First message on /ws/viewer. */
@@ -592,6 +603,7 @@ function trialResult(value: unknown): TrialResult {
     error_m: nullableFinite(value, "error_m"),
     ...(trackedPoint(value) ? { point: trackedPoint(value) } : {}),
     ...(value["notes"] === undefined || value["notes"] === null ? {} : { notes: stringList(value, "notes") }),
+    ...(typeof value["heading"] === "string" ? { heading: value["heading"] } : {}),
   };
 }
 

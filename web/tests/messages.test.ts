@@ -81,6 +81,13 @@ describe("builders match the good examples key for key and type for type", () =>
     expect(buildTrialStart()).toEqual({ type: "trial_start", kind: "trial" });
   });
 
+  it("trial_start says what the samples' q is (absolute: north-referenced)", () => {
+    const reference = example("trial_start_absolute.json");
+    const built = buildTrialStart({ name: reference["name"] as string, kind: "trial", qReference: "absolute" });
+    expect(built).toEqual(reference);
+    expect(buildTrialStart({ qReference: null })).toEqual({ type: "trial_start", kind: "trial" });
+  });
+
   it("trial_stop and ping", () => {
     expect(buildTrialStop()).toEqual(example("trial_stop.json"));
     expect(buildPing(3)).toEqual(example("ping.json"));

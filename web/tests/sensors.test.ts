@@ -1,8 +1,10 @@
 /** The sign test for accelerationIncludingGravity, and the pipeline that applies it once. */
 import { describe, expect, it } from "vitest";
 import {
+  expectedReference,
   GravitySignDetector,
   orientationFromW3cAngles,
+  referencedOrientation,
   SensorPipeline,
   STANDARD_GRAVITY,
   vectorFromAcceleration,
@@ -110,5 +112,60 @@ describe("vectorFromAcceleration", () => {
     expect(vectorFromAcceleration({ x: 1, y: null, z: 2 })).toBeNull();
     expect(vectorFromAcceleration(null)).toBeNull();
     expect(vectorFromAcceleration({ x: 1, y: 2, z: 3 })).toEqual([1, 2, 3]);
+  });
+});
+
+describe("referencedOrientation and the trial's q reference", () => {
+  function event(fields: Record<string, unknown>): DeviceOrientationEvent {
+    return { alpha: 30, beta: 10, gamma: -5, absolute: false, ...fields } as unknown as DeviceOrientationEvent;
+  }
+
+  it("says absolute for deviceorientationabsolute and relative for a plain deviceorientation", () => {
+    expect(referencedOrientation(event({}), true)?.reference).toBe("absolute");
+    expect(referencedOrientation(event({ absolute: true }), false)?.reference).toBe("absolute");
+    const relative = referencedOrientation(event({}), false);
+    expect(relative?.reference).toBe("relative");
+    expect(relative?.q).toEqual(orientationFromW3cAngles(30, 10, -5));
+    expect(referencedOrientation(event({ alpha: null }), true)).toBeNull();
+  });
+
+  it("turns iOS's compass heading into an absolute alpha (360° − heading)", () => {
+    const flat = referencedOrientation(event({ alpha: 123, beta: 0, gamma: 0, webkitCompassHeading: 90 }), false);
+    expect(flat?.reference).toBe("absolute");
+    // Heading 90° (the top edge points east): alpha = 270°, the device's y axis is earth +x.
+    const top = rotate(flat!.q, [0, 1, 0]);
+    expect(top[0]).toBeCloseTo(1, 9);
+    expect(top[1]).toBeCloseTo(0, 9);
+    // An uncalibrated compass (accuracy −1) is no heading: the event stays relative.
+    const untrusted = event({ webkitCompassHeading: 90, webkitCompassAccuracy: -1 });
+    expect(referencedOrientation(untrusted, false)?.reference).toBe("relative");
+  });
+
+  it("prefers an absolute orientation once one came, and keeps to the reference a trial locked", () => {
+    const pipeline = new SensorPipeline();
+    const a: Quaternion = [1, 0, 0, 0];
+    const b: Quaternion = orientationFromW3cAngles(40, 0, 0);
+    pipeline.onOrientation(a, "relative");
+    expect(pipeline.reference).toBe("relative");
+    pipeline.onOrientation(b, "absolute");
+    pipeline.onOrientation(a, "relative"); // ignored: the absolute one is there
+    expect(pipeline.orientation).toEqual(b);
+    expect(pipeline.reference).toBe("absolute");
+
+    const locked = new SensorPipeline();
+    locked.onOrientation(a, "relative");
+    locked.lockReference("absolute"); // the trial said absolute: the relative q is forgotten
+    expect(locked.orientation).toBeNull();
+    locked.onOrientation(a, "relative");
+    expect(locked.orientation).toBeNull();
+    locked.onOrientation(b, "absolute");
+    expect(locked.orientation).toEqual(b);
+  });
+
+  it("expects the reference the page has, else absolute where the browser can give one", () => {
+    expect(expectedReference("relative", true, false)).toBe("relative");
+    expect(expectedReference(null, true, false)).toBe("absolute");
+    expect(expectedReference(null, false, true)).toBe("absolute");
+    expect(expectedReference(null, false, false)).toBe("relative");
   });
 });

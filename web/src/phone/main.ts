@@ -41,7 +41,13 @@ import { POSES } from "./pose";
 import { describeProblem, diagnose, type Problem, type ProblemFacts } from "./problems";
 import { RateMeter, rateWarning, type RateWarning } from "./rate";
 import { PhoneSession, type ConnectionState, type StoppedTrial } from "./session";
-import { isSendableMotion, orientationFromEvent, rawMotionFromEvent, SensorPipeline } from "./sensors";
+import {
+  expectedReference,
+  isSendableMotion,
+  rawMotionFromEvent,
+  referencedOrientation,
+  SensorPipeline,
+} from "./sensors";
 import { CalibrationWizard, type WizardState } from "./wizard";
 import { COMMON_WIDTHS_MM, LeverArmStep, leverTexts, type LeverState } from "./lever-wizard";
 
@@ -291,14 +297,36 @@ function onMotion(event: DeviceMotionEvent): void {
 }
 
 function onOrientation(event: DeviceOrientationEvent): void {
-  pipeline.onOrientation(orientationFromEvent(event));
+  const referenced = referencedOrientation(event, false);
+  if (referenced !== null) pipeline.onOrientation(referenced.q, referenced.reference);
+}
+
+/** deviceorientationabsolute (Android Chrome): north-referenced, preferred once it comes. */
+function onAbsoluteOrientation(event: Event): void {
+  const referenced = referencedOrientation(event as DeviceOrientationEvent, true);
+  if (referenced !== null) pipeline.onOrientation(referenced.q, referenced.reference);
+}
+
+let listeningOrientation = false;
+
+/**
+ * Orientation events from page load (no permission needed outside iOS), so that a trial's
+ * trial_start already knows whether its q is absolute or relative.
+ */
+function listenOrientation(): void {
+  if (listeningOrientation) return;
+  listeningOrientation = true;
+  window.addEventListener("deviceorientation", onOrientation);
+  if ("ondeviceorientationabsolute" in window) {
+    window.addEventListener("deviceorientationabsolute", onAbsoluteOrientation);
+  }
 }
 
 function listen(): void {
   if (listening) return;
   listening = true;
   window.addEventListener("devicemotion", onMotion);
-  window.addEventListener("deviceorientation", onOrientation);
+  listenOrientation();
 }
 
 /** iOS 13+ asks for permission, and only from a tap handler; elsewhere this resolves at once. */
@@ -373,7 +401,13 @@ function startRecording(kind: TrialKind, options: TrialOptions): void {
   notice = "";
   handledStop = null;
   timeOffset = 0;
-  session.start({ ...options, kind }, performance.timeOrigin);
+  const qReference = expectedReference(
+    pipeline.reference,
+    "ondeviceorientationabsolute" in window,
+    "DeviceOrientationEvent" in window && "webkitCompassHeading" in DeviceOrientationEvent.prototype,
+  );
+  pipeline.lockReference(qReference);
+  session.start({ ...options, kind, qReference }, performance.timeOrigin);
   void keepScreenOn();
   if (problemTimer !== null) window.clearTimeout(problemTimer);
   problemTimer = window.setTimeout(() => {
@@ -795,6 +829,7 @@ function resultRows(stopped: StoppedTrial): HTMLElement[] {
     }
     if (result.error_m !== null) rows.push(["Error", metres(result.error_m)]);
     rows.push(["Samples", String(stopped.samples)]);
+    if (result.heading) rows.push(["Heading", result.heading.replace(/^heading: /, "")]);
   }
   result?.measurements.forEach((move, index) => {
     rows.push([`Move ${index + 1}`, readingLine(move)]);
@@ -1136,6 +1171,8 @@ async function restoreBacklog(): Promise<void> {
   timeOffset =
     snapshot.timeOriginMs === null ? 0 : (performance.timeOrigin - snapshot.timeOriginMs) / 1000;
   session.restore(snapshot, found.batches);
+  // The restored trial said what its q is: only orientations of that reference go on.
+  if (snapshot.options.qReference) pipeline.lockReference(snapshot.options.qReference);
   if (session.lastT !== null) pipeline.continueAfter(session.lastT);
   handledStop = null;
   if (kind === "calibration" || snapshot.phase === "stopping") {
@@ -1160,6 +1197,7 @@ async function restoreBacklog(): Promise<void> {
 }
 
 registerServiceWorker();
+listenOrientation();
 void probeServer();
 // Connect at once (the server says which calibration is current); a trial left open by the last
 // page is taken back first, so its hello names it.

@@ -10,6 +10,7 @@ import {
   type BatchMessage,
   type HelloMessage,
   type PingMessage,
+  type QReference,
   type Sample,
   type TrialKind,
   type TrialStartMessage,
@@ -62,6 +63,8 @@ export interface TrialOptions {
   calibrationId?: string | null;
   /** m, kind lever_arm: the phone's width the user chose. */
   phoneWidthM?: number | null;
+  /** What the samples' q is: "absolute" (north), "relative", or null (no q yet). */
+  qReference?: QReference | null;
 }
 
 /**
@@ -75,6 +78,7 @@ export function buildTrialStart(options: TrialOptions = {}): TrialStartMessage {
   if (options.truth) message.truth = options.truth;
   if (options.calibrationId) message.calibration_id = options.calibrationId;
   if (options.phoneWidthM) message.phone_width_m = options.phoneWidthM;
+  if (options.qReference) message.q_reference = options.qReference;
   return message;
 }
 

@@ -17,7 +17,7 @@
  */
 
 import { canonical, fromAxisAngle, multiply, norm3, rotate, conjugate } from "../math/quaternion";
-import type { Quaternion, Sample, Vector3 } from "../protocol";
+import type { QReference, Quaternion, Sample, Vector3 } from "../protocol";
 
 export const DEGREE = Math.PI / 180; // rad per degree
 export const STANDARD_GRAVITY = 9.80665; // m/s²
@@ -90,6 +90,63 @@ export function orientationFromEvent(event: DeviceOrientationEvent): Quaternion 
   if (alpha === null || beta === null || gamma === null) return null;
   if (!Number.isFinite(alpha) || !Number.isFinite(beta) || !Number.isFinite(gamma)) return null;
   return orientationFromW3cAngles(alpha, beta, gamma);
+}
+
+/**
+ * The reference a trial's q will have, said in its trial_start: the one the page already has,
+ * else absolute where the browser has deviceorientationabsolute (Android Chrome) or iOS's
+ * compass heading, else relative.
+ */
+export function expectedReference(
+  known: QReference | null,
+  hasAbsoluteEvent: boolean,
+  hasCompassHeading: boolean,
+): QReference {
+  if (known !== null) return known;
+  return hasAbsoluteEvent || hasCompassHeading ? "absolute" : "relative";
+}
+
+/** iOS Safari's extra deviceorientation fields (not in the W3C interface). */
+interface CompassFields {
+  webkitCompassHeading?: number | null;
+  webkitCompassAccuracy?: number | null;
+}
+
+/** An orientation event's quaternion and what its yaw is referenced to. */
+export interface ReferencedOrientation {
+  q: Quaternion;
+  reference: QReference;
+}
+
+/**
+ * What an orientation event says, referenced:
+ * - `deviceorientationabsolute` (Android Chrome; `absolute` true): north-referenced as it is;
+ * - `deviceorientation` with iOS's `webkitCompassHeading` (degrees clockwise from north, with a
+ *   non-negative `webkitCompassAccuracy`): alpha replaced by 360° − heading, so the earth frame's
+ *   y is north (exact with the phone near flat, where iOS measures the heading of its top edge);
+ * - any other `deviceorientation`: relative (yaw origin arbitrary).
+ * null when the angles are missing (no sensor; Chromium without a magnetometer fires
+ * `deviceorientationabsolute` with nulls).
+ */
+export function referencedOrientation(
+  event: DeviceOrientationEvent,
+  absoluteEvent: boolean,
+): ReferencedOrientation | null {
+  const q = orientationFromEvent(event);
+  if (q === null) return null;
+  if (absoluteEvent || event.absolute) return { q, reference: "absolute" };
+  const compass = event as DeviceOrientationEvent & CompassFields;
+  const heading = compass.webkitCompassHeading;
+  const accuracy = compass.webkitCompassAccuracy;
+  const trusted = accuracy === undefined || accuracy === null || accuracy >= 0;
+  if (typeof heading === "number" && Number.isFinite(heading) && trusted) {
+    const alpha = (((360 - heading) % 360) + 360) % 360;
+    return {
+      q: orientationFromW3cAngles(alpha, event.beta ?? 0, event.gamma ?? 0),
+      reference: "absolute",
+    };
+  }
+  return { q, reference: "relative" };
 }
 
 // ------------------------------------------------------------------------- iOS sign inversion
@@ -262,6 +319,11 @@ export class SensorPipeline {
   readonly gravitySign: GravitySignDetector;
   /** Latest deviceorientation, device → earth; null until one arrives. */
   orientation: Quaternion | null = null;
+  /**
+   * What {@link orientation} is referenced to: "absolute" once an absolute event came (relative
+   * ones are ignored from then on, so a trial's q never mixes two yaw origins), else "relative".
+   */
+  reference: QReference | null = null;
   private held: { motion: RawMotion & { a: Vector3 }; q: Quaternion | null }[] = [];
   private ready: Sample[] = [];
   private lastTime = -Infinity; // s
@@ -270,8 +332,29 @@ export class SensorPipeline {
     this.gravitySign = gravitySign;
   }
 
-  onOrientation(q: Quaternion | null): void {
-    if (q !== null) this.orientation = q;
+  /** The reference a trial declared: orientations of the other one are ignored (null: any). */
+  private locked: QReference | null = null;
+
+  /** An orientation event; `reference` "relative" unless said (a plain deviceorientation). */
+  onOrientation(q: Quaternion | null, reference: QReference = "relative"): void {
+    if (q === null) return;
+    if (this.locked !== null && reference !== this.locked) return;
+    if (reference === "relative" && this.reference === "absolute") return;
+    this.orientation = q;
+    this.reference = reference;
+  }
+
+  /**
+   * A trial starts and says its q is `reference`: from now on only orientations of that
+   * reference are sent (a latest one of the other is forgotten), so the trial's q is what
+   * trial_start said it is, or null.
+   */
+  lockReference(reference: QReference): void {
+    this.locked = reference;
+    if (this.reference !== null && this.reference !== reference) {
+      this.orientation = null;
+      this.reference = null;
+    }
   }
 
   /** Motions dropped because they had no accelerationIncludingGravity. */

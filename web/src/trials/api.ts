@@ -90,6 +90,8 @@ export interface Run {
   figures: RunFigures;
   /** What the trajectory is of (absent from runs stored before: the accelerometer). */
   point?: TrackedPoint;
+  /** Where the heading came from, in words (absent from runs stored before). */
+  heading?: string;
 }
 
 export interface TrackerInfo {

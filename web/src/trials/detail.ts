@@ -194,6 +194,7 @@ function figure(list: HTMLElement, run: Run): void {
   const f = run.figures;
   const [x, y, z] = f.endpoint_m;
   metaRow(list, "Tracker", `${run.tracker} (${run.tracker_version})`);
+  if (run.heading) metaRow(list, "Heading", run.heading.replace(/^heading: /, ""));
   metaRow(list, "Endpoint", `x ${x.toFixed(3)}  y ${y.toFixed(3)}  z ${z.toFixed(3)} m`);
   metaRow(list, "Distance travelled", `${f.path_length_m.toFixed(3)} m`);
   // An unresolved move gives its sentence instead of a number (a "; " keeps the sentences apart).
