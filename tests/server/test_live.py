@@ -315,6 +315,42 @@ def test_truth_gives_an_error_and_is_kept(client: TestClient, tmp_path: Path) ->
     assert meta["result"]["error_m"] == result["error_m"]
 
 
+@pytest.mark.parametrize(
+    ("reference", "said"),
+    [("absolute", "heading: OS absolute (north)"), (None, "heading: OS orientation")],
+)
+def test_the_trial_says_where_its_heading_came_from(
+    client: TestClient, tmp_path: Path, reference: str | None, said: str
+) -> None:
+    recording = simulate("line_1m", seed=4)  # its samples carry the OS orientation (q)
+    start: dict[str, Any] = {"type": "trial_start"}
+    if reference is not None:
+        start["q_reference"] = reference
+    with client.websocket_connect("/ws/phone") as phone:
+        _hello(phone, f"phone-heading-{reference}")
+        phone.send_json(start)
+        trial_id = _receive_until(phone, "trial_started")["trial_id"]
+        for batch in _wire_batches(recording, size=30):
+            phone.send_json(batch)
+            _receive_until(phone, "ack")
+        phone.send_json({"type": "trial_stop"})
+        result = _receive_until(phone, "trial_stopped")["result"]
+    assert result["heading"].startswith(said)
+    archive = Archive(tmp_path / "recordings")
+    assert archive.meta(trial_id).get("q_reference") == reference
+    stored = client.get(f"/api/trials/{trial_id}/runs/{trackers.default_name()}").json()
+    assert stored["heading"].startswith(said)
+
+
+def test_a_trial_start_with_an_unknown_q_reference_is_refused(client: TestClient) -> None:
+    with client.websocket_connect("/ws/phone") as phone:
+        _hello(phone, "phone-bad-reference")
+        phone.send_json({"type": "trial_start", "q_reference": "north"})
+        error = _receive_until(phone, "error")
+    assert error["code"] == "invalid"
+    assert "q_reference" in error["message"] and "'absolute' or 'relative'" in error["message"]
+
+
 def test_visibility_marks_the_trial(client: TestClient, tmp_path: Path) -> None:
     with client.websocket_connect("/ws/phone") as phone:
         trial_id = _open_trial(phone, "phone-hidden")

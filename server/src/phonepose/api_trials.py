@@ -118,6 +118,11 @@ class Run(BaseModel):
         description="endpoint_m, path_length_m, duration_s, endpoint_error_m, "
         "per_axis_error_pct, and for distance / semicircle truth distance_error_m"
     )
+    heading: str | None = Field(
+        default=None,
+        description="where the heading came from, in words: the OS orientation (absolute: "
+        "north, or relative) or the gyroscope only",
+    )
 
 
 class CalibrationSummary(BaseModel):

@@ -1,0 +1,182 @@
+"""The phone OS's orientation as the heading anchor (``core.orientation``, the default tracker)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phonepose import bench
+from phonepose.core import quaternion as quat
+from phonepose.core.orientation import FusedOrientation, OrientationSettings, heading_text
+from phonepose.core.samples import Recording, Samples, Truth
+from phonepose.core.trackers import create, default_name
+from phonepose.core.trackers.base import run
+from phonepose.replay import replay
+
+DEFAULT = default_name()
+GRAVITY = 9.80665
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def _waving(
+    duration: float = 120.0,
+    rate: float = 60.0,
+    bias_deg_s: float = 0.6,
+    seed: int = 0,
+    lag: float = 0.05,
+    bounce: float = 0.0,
+) -> Recording:
+    """A hand turning a phone for ``duration`` s with no rest: yaw swings of tens of degrees,
+    tilt of ±20°, a constant gyro bias (mostly about the screen's axis), the accelerometer
+    reading gravity and a walk's bounce (``bounce`` m/s² at 1.8 Hz); the OS orientation is
+    the truth, absolute, ``lag`` s late and rounded the browser's way (0.1°)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration, 1.0 / rate) + rng.normal(0.0, 0.002, int(duration * rate))
+    t = np.sort(t)
+
+    def orientation(times: np.ndarray) -> np.ndarray:
+        yaw = 0.8 * np.sin(2 * np.pi * 0.05 * times) + 0.5 * np.sin(2 * np.pi * 0.31 * times)
+        pitch = 0.35 * np.sin(2 * np.pi * 0.23 * times + 1.0)
+        roll = 0.3 * np.sin(2 * np.pi * 0.17 * times + 2.0)
+        q = quat.multiply(
+            quat.from_axis_angle(UP, yaw),
+            quat.multiply(
+                quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), pitch),
+                quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), roll),
+            ),
+        )
+        return np.asarray(quat.canonical(q))
+
+    q_true = orientation(t)
+    # Body rates from the truth's derivative (central differences at ±1 ms).
+    h = 1e-3
+    step = quat.multiply(quat.conjugate(orientation(t - h)), orientation(t + h))
+    rates = quat.to_rotation_vector(step) / (2 * h)
+    bias = np.radians([0.1, -0.1, bias_deg_s])
+    gyroscope = rates + bias + rng.normal(0.0, 0.003, rates.shape)
+    step_phase = 2 * np.pi * 1.8 * t
+    linear = bounce * np.column_stack(
+        [np.sin(step_phase), 0.6 * np.cos(step_phase + 0.5), 1.3 * np.sin(step_phase)]
+    )
+    accelerometer = quat.rotate(quat.conjugate(q_true), GRAVITY * UP + linear)
+    accelerometer = accelerometer + rng.normal(0.0, 0.02, accelerometer.shape)
+    lagged = orientation(t - lag)
+    # The browser reports angles to 0.1°: a rounding-sized error on each component.
+    os_q = quat.normalize(lagged + rng.uniform(-4e-4, 4e-4, lagged.shape))
+    samples = Samples.create(t, accelerometer, gyroscope, os_q)
+    return Recording(
+        samples=samples,
+        truth=Truth(orientation=q_true),
+        metadata={"q_reference": "absolute"},
+    )
+
+
+def _without_os(recording: Recording) -> Recording:
+    s = recording.samples
+    return Recording(
+        samples=Samples.create(s.t, s.accelerometer, s.gyroscope),
+        truth=recording.truth,
+        metadata={},
+    )
+
+
+def _heading_error_deg(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """|yaw| of truth ⊗ estimate⁻¹ per sample (its twist about the vertical), degrees."""
+    difference = quat.multiply(truth, quat.conjugate(estimate))
+    yaw = 2.0 * np.arctan2(difference[:, 3], difference[:, 0])
+    return np.asarray(np.abs(np.degrees(np.angle(np.exp(1j * yaw)))))
+
+
+def test_an_absolute_os_orientation_holds_the_heading_where_the_gyro_drifts() -> None:
+    recording = _waving()
+    truth = recording.truth.orientation
+    assert truth is not None
+    anchored = create(DEFAULT).update(recording.samples).poses.orientation
+    drifting = create(DEFAULT).update(_without_os(recording).samples).poses.orientation
+    # Absolute: the tracker's world is the OS's (north = y), no offset to remove. The first
+    # seconds converge from VQF's start (its magnetometer initialisation).
+    late = recording.samples.t > 5.0
+    assert float(np.max(_heading_error_deg(anchored, truth)[late])) < 3.0
+    # Without it the 0.6 °/s bias about the screen axis turns the heading by tens of degrees.
+    _, total_drifting, _ = bench.orientation_errors(drifting, truth)
+    _, total_anchored, _ = bench.orientation_errors(anchored, truth)
+    assert total_drifting > 10.0
+    assert total_anchored < 3.0
+    # The stored run (VQF offline, anchored the same way) keeps it too.
+    stored = replay(recording, DEFAULT)
+    assert stored.heading_source == "os"
+    assert stored.heading == "heading: OS absolute (north)"
+    _, total_stored, _ = bench.orientation_errors(stored.trajectory.orientation, truth)
+    assert total_stored < 3.0
+    assert replay(_without_os(recording), DEFAULT).heading.startswith("heading: gyroscope only")
+
+
+def _tilts(recording: Recording) -> tuple[float, float]:
+    """Tilt RMS (°) of the running estimate without and with the OS orientation."""
+    truth = recording.truth.orientation
+    assert truth is not None
+    s = recording.samples
+    plain = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer)
+    anchored = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    assert anchored.anchored.all() and not plain.anchored.any()
+    return (
+        bench.orientation_errors(plain.orientation, truth)[0],
+        bench.orientation_errors(anchored.orientation, truth)[0],
+    )
+
+
+def test_the_live_tilt_leans_on_the_os_where_the_accelerometer_misleads() -> None:
+    # An uncalibrated gyro's bias of 4 °/s (a Nexus 5's, beyond what VQF estimates) and a
+    # walk's bounce tilt VQF; a timely OS (its own bias calibrated away) does not lean.
+    plain, anchored = _tilts(_waving(duration=60.0, lag=0.0, bias_deg_s=4.0, bounce=2.0))
+    assert plain > 1.0
+    assert anchored < 0.5 * plain
+
+
+def test_a_late_os_costs_the_live_tilt_little_on_turns() -> None:
+    # 50 ms late on turns of ~1 rad/s: the OS is degrees off; the low-pass that widens with
+    # the rotation rate keeps the estimate within a degree of the gyro's and accelerometer's.
+    plain, anchored = _tilts(_waving(duration=60.0, lag=0.05))
+    assert anchored < plain + 1.0
+
+
+def test_samples_without_os_orientation_are_tracked_as_before() -> None:
+    recording = _without_os(_waving(duration=30.0))
+    s = recording.samples
+    settings = OrientationSettings(os_anchor=False)
+    off = FusedOrientation(settings).update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    on = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    assert np.array_equal(off.orientation, on.orientation)
+    assert np.array_equal(off.gyroscope_bias, on.gyroscope_bias)
+    assert create(DEFAULT).heading_source == "gyroscope"
+
+
+def test_an_os_orientation_that_starts_late_streams_as_it_replays() -> None:
+    recording = _waving(duration=40.0, seed=3)
+    s = recording.samples
+    os_q = s.os_orientation.copy()
+    os_q[: len(os_q) // 3] = np.nan  # the page had no orientation event for the first seconds
+    samples = Samples.create(s.t, s.accelerometer, s.gyroscope, os_q)
+    whole = run(create(DEFAULT), samples)
+    live = run(create(DEFAULT), samples, chunk=7)
+    assert np.array_equal(whole.poses.orientation, live.poses.orientation)
+    assert np.array_equal(whole.poses.position, live.poses.position)
+    # Before the first OS row, the running estimate is VQF 6D's, bit for bit.
+    plain = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer)
+    first = len(os_q) // 3
+    block = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, os_q)
+    assert np.array_equal(block.orientation[:first], plain.orientation[:first])
+    assert not block.anchored[:first].any() and block.anchored[first:].all()
+
+
+@pytest.mark.parametrize(
+    ("source", "reference", "expected"),
+    [
+        ("os", "absolute", "heading: OS absolute (north)"),
+        ("os", "relative", "heading: OS relative (gyro-stable, its zero arbitrary)"),
+        ("os", None, "heading: OS orientation (absolute or relative: not stated)"),
+    ],
+)
+def test_the_heading_is_said_in_words(source: str, reference: str | None, expected: str) -> None:
+    assert heading_text(source, reference) == expected
+    assert "drifts" in heading_text("gyroscope", reference)
