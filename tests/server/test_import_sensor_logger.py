@@ -58,6 +58,9 @@ def test_every_variant_reads_with_canonical_signs(
         ios = variant["platform"] == "ios"
         assert imported.device == ("iPhone 13" if ios else "Pixel 7")
         assert imported.app_version == "1.40.1" and imported.platform == variant["platform"]
+        # Android's orientation is north-referenced; iOS's reference is not stated by the app.
+        assert imported.q_reference == (None if ios else "absolute")
+        assert any("the orientation is the OS's" in note for note in imported.notes)
         negated = ios and not variant.get("standardisation")
         assert any("negated" in note for note in imported.notes) == negated
     else:

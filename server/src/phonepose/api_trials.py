@@ -375,6 +375,7 @@ async def import_trial(
                 user_agent=" ".join(filter(None, (imported.app, imported.app_version))) or "import",
                 label=imported.device or "",
                 source=imported.source(),
+                q_reference=imported.q_reference,
             )
             return archive.meta(trial_id)
 

@@ -21,7 +21,10 @@ import posixpath
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from phonepose.canonical_csv import CsvFormatError, read_csv
+from phonepose.core.orientation import q_reference_of
 from phonepose.importers import phyphox, sensor_logger
 from phonepose.importers.common import Imported, ImportRefused
 from phonepose.importers.tables import header_line
@@ -130,6 +133,7 @@ def _phonepose(item: Input, entries: Entries) -> Imported:
         else ["accelerometer"],
         notes=[f"from trial {trial_id}"] if trial_id else [],
         time_base="as recorded (the trial's canonical CSV)",
+        q_reference=q_reference_of(meta),
     )
 
 
@@ -140,12 +144,20 @@ def _canonical(item: Input) -> Imported:
         raise ImportRefused(str(error)) from None
     samples = recording.samples
     sensors = ["accelerometer"] + (["gyroscope"] if samples.has_gyroscope else [])
+    notes = []
+    if bool(np.any(np.isfinite(samples.os_orientation[:, 0]))):
+        sensors.append("orientation")
+        notes.append(
+            "os_q is the OS's orientation; the canonical CSV does not say whether its yaw is "
+            "north-referenced (absolute) or arbitrary (relative): not stated"
+        )
     return Imported(
         recording=recording,
         format="canonical",
         name="",
         files=[item.name] if item.name else [],
         sensors=sensors,
+        notes=notes,
         time_base="as written",
     )
 

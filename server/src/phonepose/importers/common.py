@@ -70,6 +70,9 @@ class Imported:
     sensors: list[str] = field(default_factory=list)  # "accelerometer", "gyroscope", …
     notes: list[str] = field(default_factory=list)  # what was assumed, dropped or changed
     time_base: str = ""
+    # What the OS orientation (os_q) is: "absolute" (north), "relative", or None (none, or the
+    # export does not say); a trial made from it keeps it (meta q_reference).
+    q_reference: str | None = None
 
     @property
     def samples(self) -> int:
@@ -100,6 +103,7 @@ class Imported:
             "start_ms": self.start_ms,
             "files": list(self.files),
             "notes": list(self.notes),
+            "q_reference": self.q_reference,
         }
 
     def source(self) -> dict[str, Any]:

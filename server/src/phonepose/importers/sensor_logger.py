@@ -206,6 +206,18 @@ def read(entries: Entries, name: str = "") -> Imported:
     if orientation is not None:
         rates["orientation"] = orientation.rate_hz()
     start_ns = origin_ns + round(origin / NANOSECOND)
+    # Android's orientation is the rotation vector (magnetometer: north-referenced); the app does
+    # not document iOS's yaw reference, so it is not stated there.
+    q_reference = "absolute" if orientation is not None and platform == "android" else None
+    if orientation is not None:
+        notes.append(
+            "the orientation is the OS's: "
+            + (
+                "Android's rotation vector, north-referenced (absolute)"
+                if q_reference == "absolute"
+                else "its yaw reference (north or arbitrary) is not stated by the export"
+            )
+        )
     return finish(
         samples,
         format="sensor-logger",
@@ -218,6 +230,7 @@ def read(entries: Entries, name: str = "") -> Imported:
         rates_hz=rates,
         files=files,
         notes=notes,
+        q_reference=q_reference,
         time_base=(
             "the gyroscope's timestamps; the acceleration with gravity"
             + ("" if total is not None else " (Accelerometer + Gravity)")
