@@ -247,6 +247,14 @@ class VirtualSensors:
         self.cdp: CDPSession = context.new_cdp_session(page)
         self.sensors = sensors
 
+    # rad, the absolute orientation's yaw beyond the relative one's (where north is from the
+    # relative frame's zero): what a phone's magnetometer adds.
+    north_offset: float = 0.0
+
+    def absolute(self, state: MotionState) -> Quaternion:
+        """The absolute orientation of a state: its orientation turned about the vertical."""
+        return multiply(axis_angle((0.0, 0.0, 1.0), self.north_offset), state.orientation)
+
     def enable(self, first: MotionState) -> None:
         """Call before page.goto: no motion event fires until every sensor has a reading."""
         for sensor in self.sensors:
@@ -260,6 +268,8 @@ class VirtualSensors:
             "linear-acceleration": {"xyz": _xyz(state.linear_acceleration)},
             "gyroscope": {"xyz": _xyz(state.gyroscope)},
             "relative-orientation": {"quaternion": {"x": x, "y": y, "z": z, "w": w}},
+            # The earth frame's y is north: the same quaternion, turned by the heading.
+            "absolute-orientation": {"quaternion": _quaternion(self.absolute(state))},
         }
         for sensor, reading in readings.items():
             if sensor not in self.sensors:
@@ -267,6 +277,11 @@ class VirtualSensors:
             self.cdp.send(
                 "Emulation.setSensorOverrideReadings", {"type": sensor, "reading": reading}
             )
+
+
+def _quaternion(q: Quaternion) -> dict[str, float]:
+    w, x, y, z = q
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def _xyz(vector: Vector) -> dict[str, float]:

@@ -26,12 +26,14 @@ from playwright.sync_api import Browser, BrowserContext, Page, ViewportSize, exp
 
 from .support import (
     GRAVITY,
+    MOTION_SENSORS,
     ConsoleErrors,
     MotionState,
     Quaternion,
     Server,
     Vector,
     VirtualSensors,
+    angle_between,
     axis_angle,
     get_json,
     get_text,
@@ -359,6 +361,44 @@ def test_trial_with_truth_measures_a_scripted_metre(
     meta = server.api(f"/api/trials/{state['trialId']}")
     assert meta["name"] == "one metre along x" and meta["truth"] == result["truth"]
     assert meta["samples"] == state["samplesSent"]
+
+
+@pytest.mark.parametrize("absolute", [True, False], ids=["absolute", "relative"])
+def test_the_page_says_whether_its_orientation_is_absolute(
+    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors, absolute: bool
+) -> None:
+    # CDP's absolute-orientation sensor drives deviceorientationabsolute (north 40° from the
+    # relative frame's zero); without it the page has deviceorientation only.
+    page = phone_context.new_page()
+    console_errors.watch(page, "phone")
+    driven = MOTION_SENSORS + (("absolute-orientation",) if absolute else ())
+    sensors = VirtualSensors(phone_context, page, driven)
+    sensors.north_offset = math.radians(40.0)
+    first = still(POSE_ORIENTATION["face_up"])
+    sensors.enable(first)
+    page.goto(f"{server.url}/phone/")
+    script = Script(sensors, first.orientation)
+    script.hold(0.5)  # the page has its orientation before the tap, as a phone in the hand
+    page.get_by_test_id("trial-start").click()
+    wait_for_acks(page, script)
+    script.hold(2.0)
+    page.get_by_test_id("trial-stop").click()
+    wait_all_acked(page, script)
+    wait_for(lambda: page_state(page)["lastResult"] is not None, STOP_TIMEOUT, "the result")
+    state = page_state(page)
+    meta = server.api(f"/api/trials/{state['trialId']}")
+    expected = "absolute" if absolute else "relative"
+    assert meta["q_reference"] == expected
+    # Every stored q is of that reference: the absolute one is the relative one turned by 40°.
+    lines = get_text(f"{server.url}/api/trials/{state['trialId']}/samples.jsonl").splitlines()
+    stored = [sample["q"] for line in lines for sample in json.loads(line)["samples"]]
+    want = sensors.absolute(first) if absolute else first.orientation
+    assert stored and all(q is not None for q in stored)
+    assert max(angle_between(tuple(q), want) for q in stored) < math.radians(0.5)
+    said = "OS absolute (north)" if absolute else "OS relative"
+    assert state["lastResult"]["heading"].startswith(f"heading: {said}")
+    shown = page.get_by_test_id("trial-result")
+    expect(shown.locator('[data-field="heading"]')).to_contain_text(said)
 
 
 def test_tape_measure_gives_one_reading_per_move(
