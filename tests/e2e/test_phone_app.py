@@ -365,7 +365,11 @@ def test_trial_with_truth_measures_a_scripted_metre(
 
 @pytest.mark.parametrize("absolute", [True, False], ids=["absolute", "relative"])
 def test_the_page_says_whether_its_orientation_is_absolute(
-    server: Server, phone_context: BrowserContext, console_errors: ConsoleErrors, absolute: bool
+    server: Server,
+    browser: Browser,
+    phone_context: BrowserContext,
+    console_errors: ConsoleErrors,
+    absolute: bool,
 ) -> None:
     # CDP's absolute-orientation sensor drives deviceorientationabsolute (north 40° from the
     # relative frame's zero); without it the page has deviceorientation only.
@@ -381,7 +385,18 @@ def test_the_page_says_whether_its_orientation_is_absolute(
     script.hold(0.5)  # the page has its orientation before the tap, as a phone in the hand
     page.get_by_test_id("trial-start").click()
     wait_for_acks(page, script)
-    script.hold(2.0)
+    said = "OS absolute (north)" if absolute else "OS relative"
+    # The viewer says where the chosen phone's heading comes from.
+    viewer_context = browser.new_context()
+    viewer = viewer_context.new_page()
+    viewer.goto(server.url + "/")
+    device_id = page.evaluate("() => window.__phonepose.deviceId")
+    phone_item = viewer.locator(f'[data-phone-id="{device_id}"]')
+    script.hold_until(lambda: phone_item.count() > 0, ACK_TIMEOUT, "the phone in the viewer")
+    phone_item.first.click()
+    expect(viewer.get_by_test_id("heading")).to_have_text(said)
+    viewer_context.close()
+    script.hold(1.0)
     page.get_by_test_id("trial-stop").click()
     wait_all_acked(page, script)
     wait_for(lambda: page_state(page)["lastResult"] is not None, STOP_TIMEOUT, "the result")
@@ -395,7 +410,6 @@ def test_the_page_says_whether_its_orientation_is_absolute(
     want = sensors.absolute(first) if absolute else first.orientation
     assert stored and all(q is not None for q in stored)
     assert max(angle_between(tuple(q), want) for q in stored) < math.radians(0.5)
-    said = "OS absolute (north)" if absolute else "OS relative"
     assert state["lastResult"]["heading"].startswith(f"heading: {said}")
     shown = page.get_by_test_id("trial-result")
     expect(shown.locator('[data-field="heading"]')).to_contain_text(said)

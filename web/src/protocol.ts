@@ -385,6 +385,8 @@ export interface PhoneInfo {
   connected: boolean;
   trial_id: string | null;
   tracker: string | null;
+  /** What the trial's OS orientation is (its trial_start said), null when not said or no trial. */
+  q_reference?: QReference | null;
   /** Hz */
   rate_hz: number | null;
   samples: number;
@@ -487,6 +489,10 @@ function stringList(data: JsonObject, key: string): string[] {
   return value as string[];
 }
 
+function qReference(value: unknown): QReference | null {
+  return value === "absolute" || value === "relative" ? value : null;
+}
+
 function phoneInfo(value: unknown): PhoneInfo {
   if (!isObject(value)) fail("each phone must be an object");
   return {
@@ -496,6 +502,7 @@ function phoneInfo(value: unknown): PhoneInfo {
     connected: boolean(value, "connected"),
     trial_id: nullableString(value, "trial_id"),
     tracker: nullableString(value, "tracker"),
+    ...(value["q_reference"] === undefined ? {} : { q_reference: qReference(value["q_reference"]) }),
     rate_hz: nullableFinite(value, "rate_hz"),
     samples: nullableFinite(value, "samples") ?? 0,
   };

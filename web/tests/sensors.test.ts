@@ -1,7 +1,6 @@
 /** The sign test for accelerationIncludingGravity, and the pipeline that applies it once. */
 import { describe, expect, it } from "vitest";
 import {
-  expectedReference,
   GravitySignDetector,
   orientationFromW3cAngles,
   referencedOrientation,
@@ -162,10 +161,17 @@ describe("referencedOrientation and the trial's q reference", () => {
     expect(locked.orientation).toEqual(b);
   });
 
-  it("expects the reference the page has, else absolute where the browser can give one", () => {
-    expect(expectedReference("relative", true, false)).toBe("relative");
-    expect(expectedReference(null, true, false)).toBe("absolute");
-    expect(expectedReference(null, false, true)).toBe("absolute");
-    expect(expectedReference(null, false, false)).toBe("relative");
+  it("keeps a trial started before any orientation to the first reference that comes", () => {
+    const pipeline = new SensorPipeline();
+    pipeline.lockReference(null);
+    const b: Quaternion = orientationFromW3cAngles(40, 0, 0);
+    pipeline.onOrientation([1, 0, 0, 0], "relative");
+    pipeline.onOrientation(b, "absolute"); // ignored: the trial's q is relative from its first
+    expect(pipeline.orientation).toEqual([1, 0, 0, 0]);
+    expect(pipeline.reference).toBe("relative");
+    // After the trial the absolute one is taken again, for the next trial to say so.
+    pipeline.unlockReference();
+    pipeline.onOrientation(b, "absolute");
+    expect(pipeline.reference).toBe("absolute");
   });
 });

@@ -203,6 +203,9 @@ class Phone:
             "trial_id": self.trial.trial_id if self.trial else None,
             "tracker": self.trial.tracker_name if self.trial else None,
             "kind": self.trial.kind if self.trial else None,
+            # What the trial's OS orientation is (trial_start.q_reference): where its heading
+            # comes from once q arrives.
+            "q_reference": self.trial.spec.q_reference if self.trial else None,
             "rate_hz": round(self.rate_hz, 2),
             "samples": self.trial.samples if self.trial else 0,
         }

@@ -42,7 +42,6 @@ import { describeProblem, diagnose, type Problem, type ProblemFacts } from "./pr
 import { RateMeter, rateWarning, type RateWarning } from "./rate";
 import { PhoneSession, type ConnectionState, type StoppedTrial } from "./session";
 import {
-  expectedReference,
   isSendableMotion,
   rawMotionFromEvent,
   referencedOrientation,
@@ -401,11 +400,9 @@ function startRecording(kind: TrialKind, options: TrialOptions): void {
   notice = "";
   handledStop = null;
   timeOffset = 0;
-  const qReference = expectedReference(
-    pipeline.reference,
-    "ondeviceorientationabsolute" in window,
-    "DeviceOrientationEvent" in window && "webkitCompassHeading" in DeviceOrientationEvent.prototype,
-  );
+  // What the page's orientation is now (listened to since load); none yet (iOS asks in this
+  // tap): trial_start does not say, and the trial keeps to the first reference that comes.
+  const qReference = pipeline.reference;
   pipeline.lockReference(qReference);
   session.start({ ...options, kind, qReference }, performance.timeOrigin);
   void keepScreenOn();
@@ -423,6 +420,7 @@ function startRecording(kind: TrialKind, options: TrialOptions): void {
 function stopRecording(): void {
   if (!state.recording) return;
   session.addSamples(pipeline.take());
+  pipeline.unlockReference();
   session.stop();
   state.recording = false;
   void wakeLock?.release().catch(() => undefined);
@@ -1172,7 +1170,7 @@ async function restoreBacklog(): Promise<void> {
     snapshot.timeOriginMs === null ? 0 : (performance.timeOrigin - snapshot.timeOriginMs) / 1000;
   session.restore(snapshot, found.batches);
   // The restored trial said what its q is: only orientations of that reference go on.
-  if (snapshot.options.qReference) pipeline.lockReference(snapshot.options.qReference);
+  pipeline.lockReference(snapshot.options.qReference ?? null);
   if (session.lastT !== null) pipeline.continueAfter(session.lastT);
   handledStop = null;
   if (kind === "calibration" || snapshot.phase === "stopping") {

@@ -92,20 +92,6 @@ export function orientationFromEvent(event: DeviceOrientationEvent): Quaternion 
   return orientationFromW3cAngles(alpha, beta, gamma);
 }
 
-/**
- * The reference a trial's q will have, said in its trial_start: the one the page already has,
- * else absolute where the browser has deviceorientationabsolute (Android Chrome) or iOS's
- * compass heading, else relative.
- */
-export function expectedReference(
-  known: QReference | null,
-  hasAbsoluteEvent: boolean,
-  hasCompassHeading: boolean,
-): QReference {
-  if (known !== null) return known;
-  return hasAbsoluteEvent || hasCompassHeading ? "absolute" : "relative";
-}
-
 /** iOS Safari's extra deviceorientation fields (not in the W3C interface). */
 interface CompassFields {
   webkitCompassHeading?: number | null;
@@ -332,12 +318,18 @@ export class SensorPipeline {
     this.gravitySign = gravitySign;
   }
 
-  /** The reference a trial declared: orientations of the other one are ignored (null: any). */
+  /** The reference a trial keeps to: orientations of the other one are ignored (null: any). */
   private locked: QReference | null = null;
+  /** A trial started before any orientation: it keeps to the first reference that comes. */
+  private lockFirst = false;
 
   /** An orientation event; `reference` "relative" unless said (a plain deviceorientation). */
   onOrientation(q: Quaternion | null, reference: QReference = "relative"): void {
     if (q === null) return;
+    if (this.lockFirst) {
+      this.locked = reference;
+      this.lockFirst = false;
+    }
     if (this.locked !== null && reference !== this.locked) return;
     if (reference === "relative" && this.reference === "absolute") return;
     this.orientation = q;
@@ -345,13 +337,22 @@ export class SensorPipeline {
   }
 
   /**
-   * A trial starts and says its q is `reference`: from now on only orientations of that
-   * reference are sent (a latest one of the other is forgotten), so the trial's q is what
-   * trial_start said it is, or null.
+   * A trial starts and says its q is `reference` (its trial_start's q_reference): from now on
+   * only orientations of that reference are sent (a latest one of the other is forgotten), so
+   * the trial's q is what it said, or null. null (no orientation yet, so trial_start did not
+   * say): the trial keeps to the first reference that comes, so its q never mixes two yaw
+   * origins either.
    */
-  lockReference(reference: QReference): void {
+  /** The trial ended: any reference again (an absolute one preferred once it comes). */
+  unlockReference(): void {
+    this.locked = null;
+    this.lockFirst = false;
+  }
+
+  lockReference(reference: QReference | null): void {
     this.locked = reference;
-    if (this.reference !== null && this.reference !== reference) {
+    this.lockFirst = reference === null;
+    if (reference !== null && this.reference !== null && this.reference !== reference) {
       this.orientation = null;
       this.reference = null;
     }

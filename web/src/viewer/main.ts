@@ -83,6 +83,7 @@ const cameraButtons = [...document.querySelectorAll<HTMLButtonElement>("button[d
 const fields = {
   phone: element("phone"),
   tracker: element("tracker"),
+  heading: element("heading"),
   trial: element("trial"),
   quaternion: element("quaternion"),
   angles: element("angles"),
@@ -360,6 +361,7 @@ function updatePanel(): void {
   fields.phone.textContent = info ? phoneName(info) : (selected ?? "–");
   fields.tracker.textContent = pose?.tracker ?? info?.tracker ?? "–";
   fields.trial.textContent = pose?.trial_id ?? info?.trial_id ?? "–";
+  fields.heading.textContent = headingSource(info);
   fields.rate.textContent = info?.rate_hz ? `${info.rate_hz.toFixed(1)} Hz` : "–";
   fields.samples.textContent = info ? String(info.samples) : "–";
   showSceneNote(pose?.note ?? null);
@@ -388,6 +390,14 @@ function updatePanel(): void {
   fields.path.textContent = track
     ? `${track.length.toFixed(3)} m, ${track.count} points, ${track.corrections} corrections`
     : "–";
+}
+
+/** Where the chosen phone's heading comes from: the OS orientation its trial declared, or the gyro. */
+function headingSource(info: PhoneInfo | undefined): string {
+  if (!info?.trial_id) return "–";
+  if (info.q_reference === "absolute") return "OS absolute (north)";
+  if (info.q_reference === "relative") return "OS relative";
+  return "gyroscope, or an OS orientation not said";
 }
 
 /** The chosen phone's note over the scene, where the eye is; hidden while the position is trusted. */
