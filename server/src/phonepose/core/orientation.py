@@ -2,7 +2,8 @@
 
 Uses VQF (Laidig & Seel, "VQF: Highly accurate IMU orientation estimation with bias estimation
 and magnetic disturbance rejection", Information Fusion 91, 2023), 6D mode (no magnetometer),
-so the heading starts at zero and drifts only with the residual gyro bias.
+so the heading starts at zero and drifts only with the residual gyro bias; with the OS
+orientation (below), its 9D mode.
 
 VQF assumes a fixed sample time. Browser events jitter and sometimes drop bursts, so each gyro
 sample is scaled by dt / Ts before it is given to VQF: VQF integrates ``gyroscope · Ts`` per
@@ -22,7 +23,7 @@ The phone's own OS orientation (``Samples.os_orientation``, what ``deviceorienta
   first-order low-pass of their difference whose time constant grows with the rotation rate,
   ``tilt_tau · (1 + |ω| / tilt_rate)``: at walking rates it follows the OS (whose tilt is
   2.2–2.4° RMS on the real walks where VQF online keeps 5.4–6.2°), on fast turns it keeps the
-  gyro-integrated tilt, where the OS lags (tuned on the simulated families, seeds 0–7, and the
+  gyro-integrated tilt, where the OS lags (tuned on the simulated families, seeds 0–19, and the
   three real walks).
 
 Samples without an OS orientation give VQF's 6D estimate, as before. The anchor is a function of
@@ -114,6 +115,7 @@ class OrientationSettings:
     motion_bias_estimation: bool = True  # VQF's gyro-bias estimation while moving
     os_anchor: bool = True  # the OS orientation, when the samples carry it, anchors the estimate
     tau_heading: float = 3.0  # s, VQF's magnetometer time constant for the OS's north
+    os_tilt: bool = True  # the anchor's tilt part (False: the heading only)
     tilt_tau: float = 0.03  # s, the OS tilt's low-pass time constant when still
     tilt_rate: float = 0.5  # rad/s, the rotation rate at which that time constant doubles
 
@@ -196,7 +198,7 @@ class FusedOrientation:
         self._anchored = bool(anchored[-1])
         # Rows before the first OS row stay VQF's 6D output, bit for bit, however cut.
         rows = np.flatnonzero(anchored)
-        if rows.size:
+        if rows.size and self.settings.os_tilt:
             first = int(rows[0])
             orientation = orientation.copy()
             orientation[first:] = self._toward_os_tilt(

@@ -60,7 +60,8 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "gyro at the real sample times and smoothed between its two rests (constant error "
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
         "velocity; velocity random walk; each rest's position pinned, the hand swaying about "
-        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
+        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate, its heading and "
+        "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
             version="eskf-6",
