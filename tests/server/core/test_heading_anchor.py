@@ -169,6 +169,19 @@ def test_an_os_orientation_that_starts_late_streams_as_it_replays() -> None:
     assert not block.anchored[:first].any() and block.anchored[first:].all()
 
 
+def test_live_batches_and_a_replay_anchor_alike_bit_for_bit() -> None:
+    # A live batch (a few rows) runs the anchor on Python floats, a replay on numpy columns.
+    s = _waving(duration=20.0, seed=5).samples
+    whole = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    live = FusedOrientation()
+    parts = [
+        live.update(b.t, b.gyroscope, b.accelerometer, b.os_orientation)
+        for b in (s.slice(k, k + 5) for k in range(0, len(s), 5))
+    ]
+    assert np.array_equal(whole.orientation, np.concatenate([p.orientation for p in parts]))
+    assert np.array_equal(whole.gyroscope_bias, np.concatenate([p.gyroscope_bias for p in parts]))
+
+
 @pytest.mark.parametrize(
     ("source", "reference", "expected"),
     [

@@ -35,6 +35,7 @@ z up with VQF's arbitrary initial heading (or the OS's, anchored).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -65,20 +66,74 @@ def sample_time_for(t: Array) -> float:
     return median
 
 
-NORTH = np.array([0.0, 1.0, 0.0])  # the OS earth frame's north (y), x east, z up
+# Rows; up to this many (a live batch), the OS anchor runs on Python floats, else on numpy
+# columns: the same +, −, ×, ÷ and √ in the same order, so both round alike.
+SMALL_BLOCK = 16
 UP = np.array([0.0, 0.0, 1.0])
 
 
-def _present(os_orientation: Array | None) -> Array | None:
-    """Rows (bool) with a finite, non-zero OS orientation, or None when there is none."""
+@dataclass(frozen=True)
+class _OsRows:
+    """The OS orientation of a block, as the anchor uses it."""
+
+    valid: Array  # (n,) bool: a finite, non-zero quaternion
+    unit: Array  # (n, 4) normalised; the identity where not valid
+    north: Array  # (n, 3) the OS earth frame's y (north) in the device frame; 0 where not valid
+
+
+def _os_rows(os_orientation: Array | None) -> _OsRows | None:
+    """The block's OS orientation rows, or None when it has none. The north is R_osᵀ·ŷ, the
+    second row of R_os. Up to ``SMALL_BLOCK`` rows on Python floats, else numpy columns, the
+    same operations in the same order (see ``FusedOrientation._toward_os_tilt``)."""
     if os_orientation is None:
         return None
     q = np.asarray(os_orientation, dtype=np.float64)
     if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] == 0:
         return None
-    ok = np.all(np.isfinite(q), axis=1)
-    ok[ok] = np.einsum("ij,ij->i", q[ok], q[ok]) > 1e-12
-    return ok if bool(ok.any()) else None
+    n = q.shape[0]
+    if n <= SMALL_BLOCK:
+        valid_list: list[bool] = []
+        unit_list: list[float] = []
+        north_list: list[float] = []
+        for w, x, y, z in q.tolist():
+            norm2 = w * w + x * x + y * y + z * z
+            if math.isfinite(norm2) and norm2 > 1e-12:
+                r = math.sqrt(norm2)
+                w, x, y, z = w / r, x / r, y / r, z / r
+                valid_list.append(True)
+                unit_list += [w, x, y, z]
+                north_list += [
+                    2.0 * (x * y + w * z),
+                    1.0 - 2.0 * (x * x + z * z),
+                    2.0 * (y * z - w * x),
+                ]
+            else:
+                valid_list.append(False)
+                unit_list += [1.0, 0.0, 0.0, 0.0]
+                north_list += [0.0, 0.0, 0.0]
+        if not any(valid_list):
+            return None
+        return _OsRows(
+            valid=np.array(valid_list, dtype=bool),
+            unit=np.array(unit_list, dtype=np.float64).reshape(n, 4),
+            north=np.array(north_list, dtype=np.float64).reshape(n, 3),
+        )
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    norm2 = w * w + x * x + y * y + z * z  # NaN where a component is
+    valid: Array = np.asarray(np.isfinite(norm2) & (norm2 > 1e-12))
+    if not valid.any():
+        return None
+    if not valid.all():
+        q = np.where(valid[:, None], q, quat.IDENTITY)
+        norm2 = np.where(valid, norm2, 1.0)
+    unit = q / np.sqrt(norm2)[:, None]
+    w, x, y, z = unit[:, 0], unit[:, 1], unit[:, 2], unit[:, 3]
+    north = np.empty((n, 3))
+    north[:, 0] = 2.0 * (x * y + w * z)
+    north[:, 1] = 1.0 - 2.0 * (x * x + z * z)
+    north[:, 2] = 2.0 * (y * z - w * x)
+    north[np.logical_not(valid)] = 0.0
+    return _OsRows(valid=valid, unit=unit, north=north)
 
 
 Q_REFERENCES = ("absolute", "relative")  # what a trial's OS orientation is (protocol q_reference)
@@ -171,8 +226,8 @@ class FusedOrientation:
             gyro = np.nan_to_num(gyro)
         scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
         accelerometer = np.ascontiguousarray(accelerometer, np.float64)
-        present = _present(os_orientation) if self.settings.os_anchor else None
-        if present is None and not self._anchored:
+        rows = _os_rows(os_orientation) if self.settings.os_anchor else None
+        if rows is None and not self._anchored:
             out = self._filter.updateBatch(scaled, accelerometer)
             n = t.shape[0]
             # The bias VQF estimates is of the scaled rate; at a steady rate that is the true one.
@@ -182,24 +237,23 @@ class FusedOrientation:
                 rest=np.asarray(out["restDetected"], dtype=bool),
                 anchored=np.zeros(n, dtype=bool),
             )
-        assert os_orientation is not None or present is None
         n = t.shape[0]
-        q_os = np.zeros((n, 4))
-        valid = np.zeros(n, dtype=bool) if present is None else present
-        if present is not None:
-            q_os[valid] = quat.normalize(np.asarray(os_orientation, np.float64)[valid])
+        if rows is None:  # anchored before: VQF keeps its heading offset, nothing to add
+            rows = _OsRows(
+                valid=np.zeros(n, dtype=bool),
+                unit=np.tile(quat.IDENTITY, (n, 1)),
+                north=np.zeros((n, 3)),
+            )
+        valid, q_os, north = rows.valid, rows.unit, rows.north
         # A zero vector is no magnetometer reading for VQF: rows without the OS's are skipped.
-        north = np.zeros((n, 3))
-        north[valid] = quat.rotate(quat.conjugate(q_os[valid]), NORTH)
-        out = self._filter.updateBatch(scaled, accelerometer, np.ascontiguousarray(north))
+        out = self._filter.updateBatch(scaled, accelerometer, north)
         # Before the first OS row VQF's heading offset is zero: quat9D equals quat6D there.
         orientation = np.asarray(out["quat9D"])
         anchored: Array = np.asarray(self._anchored | (np.cumsum(valid) > 0))
         self._anchored = bool(anchored[-1])
         # Rows before the first OS row stay VQF's 6D output, bit for bit, however cut.
-        rows = np.flatnonzero(anchored)
-        if rows.size and self.settings.os_tilt:
-            first = int(rows[0])
+        first = int(np.argmax(anchored))
+        if anchored[first] and self.settings.os_tilt:
             orientation = orientation.copy()
             orientation[first:] = self._toward_os_tilt(
                 orientation[first:], q_os[first:], valid[first:], dt[first:], gyro[first:]
@@ -215,23 +269,120 @@ class FusedOrientation:
         self, orientation: Array, q_os: Array, valid: Array, dt: Array, gyro: Array
     ) -> Array:
         """``orientation`` turned about horizontal world axes by the low-passed difference
-        between its tilt and the OS's (held over rows without the OS's)."""
+        between its tilt and the OS's (held over rows without the OS's).
+
+        Written out component by component, in the same order on numpy columns (a replay) and
+        on Python floats (a live batch of a few samples, where each array operation's fixed cost
+        dominates): only +, −, ×, ÷ and √, which both round the same, so the result does not
+        depend on how the samples were cut."""
         s = self.settings
-        # The OS's up (device frame) in the estimate's world, and the small turn taking it to z.
-        up = quat.rotate(orientation, quat.rotate(quat.conjugate(q_os), UP))
-        target_x, target_y = up[:, 1], -up[:, 0]  # (up × z): x, y; its z part is 0
-        speed = np.sqrt(np.add.reduce(gyro * gyro, axis=1))
-        gain = np.minimum(1.0, dt / (s.tilt_tau * (1.0 + speed / s.tilt_rate)))
-        turn = np.zeros((orientation.shape[0], 3))
-        x, y = self._tilt
-        tx, ty, g, ok = target_x.tolist(), target_y.tolist(), gain.tolist(), valid.tolist()
-        for k in range(len(g)):
-            if ok[k]:
-                x += g[k] * (tx[k] - x)
-                y += g[k] * (ty[k] - y)
-            turn[k, 0], turn[k, 1] = x, y
-        self._tilt = (x, y)
-        return quat.normalize(quat.multiply(quat.from_rotation_vector(turn), orientation))
+        a, b = self._tilt
+        if orientation.shape[0] <= SMALL_BLOCK:
+            out, a, b = _tilt_rows(
+                orientation.tolist(),
+                q_os.tolist(),
+                valid.tolist(),
+                dt.tolist(),
+                gyro.tolist(),
+                a,
+                b,
+                s.tilt_tau,
+                s.tilt_rate,
+            )
+            result = np.array(out, dtype=np.float64).reshape(-1, 4)
+        else:
+            result, a, b = _tilt_columns(
+                orientation, q_os, valid, dt, gyro, a, b, s.tilt_tau, s.tilt_rate
+            )
+        # Flushed to zero before they become subnormal (an OS that agrees exactly, decaying
+        # geometrically), whose arithmetic is a hundred times slower.
+        self._tilt = (a if abs(a) > 1e-150 else 0.0, b if abs(b) > 1e-150 else 0.0)
+        return result
+
+
+def _tilt_rows(
+    orientation: list[list[float]],
+    q_os: list[list[float]],
+    valid: list[bool],
+    dt: list[float],
+    gyro: list[list[float]],
+    a: float,
+    b: float,
+    tau: float,
+    rate: float,
+) -> tuple[list[float], float, float]:
+    """:func:`_tilt_columns` on Python floats, row by row, the same operations in order."""
+    out: list[float] = []
+    for k, (ew, ex, ey, ez) in enumerate(orientation):
+        if valid[k]:
+            w, x, y, z = q_os[k]
+            # d = q ⊗ q_os⁻¹; the OS's up in the estimate's world is R(d)·ẑ.
+            dw = ew * w + ex * x + ey * y + ez * z
+            dx = ex * w - ew * x - ey * z + ez * y
+            dy = ey * w - ew * y + ex * z - ez * x
+            dz = ez * w - ew * z - ex * y + ey * x
+            target_x = 2.0 * (dy * dz - dw * dx)
+            target_y = -2.0 * (dx * dz + dw * dy)
+            gx, gy, gz = gyro[k]
+            speed = math.sqrt(gx * gx + gy * gy + gz * gz)
+            gain = min(1.0, dt[k] / (tau * (1.0 + speed / rate)))
+            a += gain * (target_x - a)
+            b += gain * (target_y - b)
+        norm = math.sqrt(1.0 + (0.25 * a * a + 0.25 * b * b))
+        hw, hx, hy = 1.0 / norm, (0.5 * a) / norm, (0.5 * b) / norm
+        ow = hw * ew - hx * ex - hy * ey
+        ox = hw * ex + hx * ew + hy * ez
+        oy = hw * ey - hx * ez + hy * ew
+        oz = hw * ez + hx * ey - hy * ex
+        r = math.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
+        out += [ow / r, ox / r, oy / r, oz / r]
+    return out, a, b
+
+
+def _tilt_columns(
+    orientation: Array,
+    q_os: Array,
+    valid: Array,
+    dt: Array,
+    gyro: Array,
+    a: float,
+    b: float,
+    tau: float,
+    rate: float,
+) -> tuple[Array, float, float]:
+    """The estimate turned toward the OS's tilt: (v × ẑ) of the OS's up v = R(q ⊗ q_os⁻¹)·ẑ in
+    the estimate's world, low-passed with gain min(1, dt / (tau·(1 + |ω| / rate))), applied
+    as the rotation (1, turn/2) normalised (the exponential's to third order; the turn is a
+    few degrees) before the estimate."""
+    ew, ex, ey, ez = orientation[:, 0], orientation[:, 1], orientation[:, 2], orientation[:, 3]
+    w, x, y, z = q_os[:, 0], q_os[:, 1], q_os[:, 2], q_os[:, 3]
+    dw = ew * w + ex * x + ey * y + ez * z
+    dx = ex * w - ew * x - ey * z + ez * y
+    dy = ey * w - ew * y + ex * z - ez * x
+    dz = ez * w - ew * z - ex * y + ey * x
+    target_x = 2.0 * (dy * dz - dw * dx)
+    target_y = -2.0 * (dx * dz + dw * dy)
+    gx, gy, gz = gyro[:, 0], gyro[:, 1], gyro[:, 2]
+    speed = np.sqrt(gx * gx + gy * gy + gz * gz)
+    gain = np.minimum(1.0, dt / (tau * (1.0 + speed / rate)))
+    m = gain.shape[0]
+    turn_x, turn_y = np.empty(m), np.empty(m)
+    tx, ty, g, ok = target_x.tolist(), target_y.tolist(), gain.tolist(), valid.tolist()
+    for k in range(m):
+        if ok[k]:
+            a += g[k] * (tx[k] - a)
+            b += g[k] * (ty[k] - b)
+        turn_x[k], turn_y[k] = a, b
+    norm = np.sqrt(1.0 + (0.25 * turn_x * turn_x + 0.25 * turn_y * turn_y))
+    hw, hx, hy = 1.0 / norm, (0.5 * turn_x) / norm, (0.5 * turn_y) / norm
+    out = np.empty(orientation.shape)
+    out[:, 0] = hw * ew - hx * ex - hy * ey
+    out[:, 1] = hw * ex + hx * ew + hy * ez
+    out[:, 2] = hw * ey - hx * ez + hy * ew
+    out[:, 3] = hw * ez + hx * ey - hy * ex
+    o0, o1, o2, o3 = out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+    r = np.sqrt(o0 * o0 + o1 * o1 + o2 * o2 + o3 * o3)
+    return out / r[:, None], a, b
 
 
 def offline(
@@ -250,14 +401,11 @@ def offline(
     gyro = np.nan_to_num(np.asarray(gyroscope, dtype=np.float64))
     scaled = np.ascontiguousarray(gyro * (dt / settings.sample_time)[:, None])
     accelerometer = np.ascontiguousarray(accelerometer, np.float64)
-    present = _present(os_orientation) if settings.os_anchor else None
-    if present is None:
+    rows = _os_rows(os_orientation) if settings.os_anchor else None
+    if rows is None:
         out = vqf.offlineVQF(scaled, accelerometer, None, settings.sample_time)
         return np.asarray(out["quat6D"])
-    assert os_orientation is not None
-    north = np.zeros((t.shape[0], 3))
-    q_os = quat.normalize(np.asarray(os_orientation, np.float64)[present])
-    north[present] = quat.rotate(quat.conjugate(q_os), NORTH)
+    north = rows.north
     params = {"tauAcc": settings.tau_accelerometer, "tauMag": settings.tau_heading}
     out9 = vqf.offlineVQF(
         scaled, accelerometer, np.ascontiguousarray(north), settings.sample_time, params
