@@ -76,7 +76,16 @@ export interface TrialStartMessage {
   calibration_id?: string | null;
   /** m, kind lever_arm: the phone's width as the user gave it (a check of the fit). */
   phone_width_m?: number;
+  /**
+   * What the samples' q is for the whole trial: "absolute" (earth y is north:
+   * deviceorientationabsolute, or iOS's webkitCompassHeading), "relative" (deviceorientation: the
+   * yaw origin is arbitrary), or null/absent (not said, or no q).
+   */
+  q_reference?: QReference | null;
 }
+
+/** What a trial's OS orientation (the samples' q) is referenced to. */
+export type QReference = "absolute" | "relative";
 
 /** The page was hidden or shown; t on the sample clock (s). */
 export interface VisibilityMessage {
@@ -226,6 +235,8 @@ export interface TrialResult {
   point?: TrackedPoint;
   /** The pose note that ended each held or uncertain stretch (absent from older servers). */
   notes?: string[];
+  /** Where the heading came from, in words ("heading: OS absolute (north)"; absent from older servers). */
+  heading?: string;
 }
 
 /** First message on /ws/viewer. */
@@ -374,6 +385,8 @@ export interface PhoneInfo {
   connected: boolean;
   trial_id: string | null;
   tracker: string | null;
+  /** What the trial's OS orientation is (its trial_start said), null when not said or no trial. */
+  q_reference?: QReference | null;
   /** Hz */
   rate_hz: number | null;
   samples: number;
@@ -476,6 +489,10 @@ function stringList(data: JsonObject, key: string): string[] {
   return value as string[];
 }
 
+function qReference(value: unknown): QReference | null {
+  return value === "absolute" || value === "relative" ? value : null;
+}
+
 function phoneInfo(value: unknown): PhoneInfo {
   if (!isObject(value)) fail("each phone must be an object");
   return {
@@ -485,6 +502,7 @@ function phoneInfo(value: unknown): PhoneInfo {
     connected: boolean(value, "connected"),
     trial_id: nullableString(value, "trial_id"),
     tracker: nullableString(value, "tracker"),
+    ...(value["q_reference"] === undefined ? {} : { q_reference: qReference(value["q_reference"]) }),
     rate_hz: nullableFinite(value, "rate_hz"),
     samples: nullableFinite(value, "samples") ?? 0,
   };
@@ -592,6 +610,7 @@ function trialResult(value: unknown): TrialResult {
     error_m: nullableFinite(value, "error_m"),
     ...(trackedPoint(value) ? { point: trackedPoint(value) } : {}),
     ...(value["notes"] === undefined || value["notes"] === null ? {} : { notes: stringList(value, "notes") }),
+    ...(typeof value["heading"] === "string" ? { heading: value["heading"] } : {}),
   };
 }
 

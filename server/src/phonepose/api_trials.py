@@ -118,6 +118,11 @@ class Run(BaseModel):
         description="endpoint_m, path_length_m, duration_s, endpoint_error_m, "
         "per_axis_error_pct, and for distance / semicircle truth distance_error_m"
     )
+    heading: str | None = Field(
+        default=None,
+        description="where the heading came from, in words: the OS orientation (absolute: "
+        "north, or relative) or the gyroscope only",
+    )
 
 
 class CalibrationSummary(BaseModel):
@@ -370,6 +375,7 @@ async def import_trial(
                 user_agent=" ".join(filter(None, (imported.app, imported.app_version))) or "import",
                 label=imported.device or "",
                 source=imported.source(),
+                q_reference=imported.q_reference,
             )
             return archive.meta(trial_id)
 

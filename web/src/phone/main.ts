@@ -41,7 +41,12 @@ import { POSES } from "./pose";
 import { describeProblem, diagnose, type Problem, type ProblemFacts } from "./problems";
 import { RateMeter, rateWarning, type RateWarning } from "./rate";
 import { PhoneSession, type ConnectionState, type StoppedTrial } from "./session";
-import { isSendableMotion, orientationFromEvent, rawMotionFromEvent, SensorPipeline } from "./sensors";
+import {
+  isSendableMotion,
+  rawMotionFromEvent,
+  referencedOrientation,
+  SensorPipeline,
+} from "./sensors";
 import { CalibrationWizard, type WizardState } from "./wizard";
 import { COMMON_WIDTHS_MM, LeverArmStep, leverTexts, type LeverState } from "./lever-wizard";
 
@@ -291,14 +296,36 @@ function onMotion(event: DeviceMotionEvent): void {
 }
 
 function onOrientation(event: DeviceOrientationEvent): void {
-  pipeline.onOrientation(orientationFromEvent(event));
+  const referenced = referencedOrientation(event, false);
+  if (referenced !== null) pipeline.onOrientation(referenced.q, referenced.reference);
+}
+
+/** deviceorientationabsolute (Android Chrome): north-referenced, preferred once it comes. */
+function onAbsoluteOrientation(event: Event): void {
+  const referenced = referencedOrientation(event as DeviceOrientationEvent, true);
+  if (referenced !== null) pipeline.onOrientation(referenced.q, referenced.reference);
+}
+
+let listeningOrientation = false;
+
+/**
+ * Orientation events from page load (no permission needed outside iOS), so that a trial's
+ * trial_start already knows whether its q is absolute or relative.
+ */
+function listenOrientation(): void {
+  if (listeningOrientation) return;
+  listeningOrientation = true;
+  window.addEventListener("deviceorientation", onOrientation);
+  if ("ondeviceorientationabsolute" in window) {
+    window.addEventListener("deviceorientationabsolute", onAbsoluteOrientation);
+  }
 }
 
 function listen(): void {
   if (listening) return;
   listening = true;
   window.addEventListener("devicemotion", onMotion);
-  window.addEventListener("deviceorientation", onOrientation);
+  listenOrientation();
 }
 
 /** iOS 13+ asks for permission, and only from a tap handler; elsewhere this resolves at once. */
@@ -373,7 +400,11 @@ function startRecording(kind: TrialKind, options: TrialOptions): void {
   notice = "";
   handledStop = null;
   timeOffset = 0;
-  session.start({ ...options, kind }, performance.timeOrigin);
+  // What the page's orientation is now (listened to since load); none yet (iOS asks in this
+  // tap): trial_start does not say, and the trial keeps to the first reference that comes.
+  const qReference = pipeline.reference;
+  pipeline.lockReference(qReference);
+  session.start({ ...options, kind, qReference }, performance.timeOrigin);
   void keepScreenOn();
   if (problemTimer !== null) window.clearTimeout(problemTimer);
   problemTimer = window.setTimeout(() => {
@@ -389,6 +420,7 @@ function startRecording(kind: TrialKind, options: TrialOptions): void {
 function stopRecording(): void {
   if (!state.recording) return;
   session.addSamples(pipeline.take());
+  pipeline.unlockReference();
   session.stop();
   state.recording = false;
   void wakeLock?.release().catch(() => undefined);
@@ -795,6 +827,7 @@ function resultRows(stopped: StoppedTrial): HTMLElement[] {
     }
     if (result.error_m !== null) rows.push(["Error", metres(result.error_m)]);
     rows.push(["Samples", String(stopped.samples)]);
+    if (result.heading) rows.push(["Heading", result.heading.replace(/^heading: /, "")]);
   }
   result?.measurements.forEach((move, index) => {
     rows.push([`Move ${index + 1}`, readingLine(move)]);
@@ -1136,6 +1169,8 @@ async function restoreBacklog(): Promise<void> {
   timeOffset =
     snapshot.timeOriginMs === null ? 0 : (performance.timeOrigin - snapshot.timeOriginMs) / 1000;
   session.restore(snapshot, found.batches);
+  // The restored trial said what its q is: only orientations of that reference go on.
+  pipeline.lockReference(snapshot.options.qReference ?? null);
   if (session.lastT !== null) pipeline.continueAfter(session.lastT);
   handledStop = null;
   if (kind === "calibration" || snapshot.phase === "stopping") {
@@ -1160,6 +1195,7 @@ async function restoreBacklog(): Promise<void> {
 }
 
 registerServiceWorker();
+listenOrientation();
 void probeServer();
 // Connect at once (the server says which calibration is current); a trial left open by the last
 // page is taken back first, so its hello names it.

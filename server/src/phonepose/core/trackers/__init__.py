@@ -60,7 +60,8 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "gyro at the real sample times and smoothed between its two rests (constant error "
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
         "velocity; velocity random walk; each rest's position pinned, the hand swaying about "
-        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
+        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate, its heading and "
+        "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
             version="eskf-7",
@@ -80,7 +81,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
     "smoother": (
         "VQF orientation from gyro and accelerometer, hand-robust rests, each move "
         "corrected by a MAP drift model (accelerometer bias, tilt, noise) with 1σ",
-        _strapdown("smoother", orientation="vqf", correction="map"),
+        _strapdown("smoother", version="2", orientation="vqf", correction="map"),
     ),
     "smoother-os": (
         "the same with the phone OS's orientation instead of the server's fusion",
