@@ -97,6 +97,27 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             gates=False,
         ),
     ),
+    "xio-foot": (
+        "x-io Gait-Tracking's own method for a foot, to compare on walks: Fusion AHRS, "
+        "|linear acceleration| over 3 m/s² is moving, widened by 0.1 s on both sides, every "
+        "stationary period a rest, linear velocity de-drift between them",
+        _strapdown(
+            "xio-foot",
+            version="1",
+            orientation="imufusion",
+            correction="linear",
+            rest_detector="xio",
+            two_sided_attitude=False,
+            gates=False,
+            xio_threshold=3.0,
+            xio_margin=0.1,
+            xio_smoothing=0.0,
+            xio_minimum_rest=0.0,
+            xio_acceleration_rejection=10.0,
+            xio_rejection_timeout=5.0,
+            minimum_move=0.0,
+        ),
+    ),
     SeedTracker.name: (SeedTracker.description, _seed),
 }
 

@@ -135,6 +135,9 @@ class StrapdownSettings:
     xio_minimum_rest: float = 0.5  # s, a shorter stationary period is ignored
     # Fusion's levelling gain: lower, it leaves the calibration's tilt in the rests (missed).
     xio_fusion_gain: float = 0.5  # –, x-io Gait-Tracking's setting
+    # Fusion's acceleration rejection (°, 0: off) and its timeout (s); x-io's foot: 10° and 5 s.
+    xio_acceleration_rejection: float = 0.0
+    xio_rejection_timeout: float = 0.0
     gates: bool = True  # check candidate rests against the velocity since the last rest
     # m/s; a refused candidate the move smoothed between its two rests crosses slower than
     # this is a rest after all (error-state smoother only; None: never).
@@ -148,12 +151,16 @@ class StrapdownSettings:
 class _Imufusion:
     """x-io Fusion AHRS, sample by sample with the real dt (it takes deg/s and g)."""
 
-    def __init__(self, gain: float) -> None:
+    def __init__(self, gain: float, rejection: float = 0.0, timeout: float = 0.0) -> None:
         import imufusion
 
         self._ahrs = imufusion.Ahrs()
         settings = imufusion.AhrsSettings(sample_rate=60.0, convention=imufusion.CONVENTION_NWU)
         settings.gain = gain
+        # Accelerometer readings more than ``rejection`` ° from the filter's gravity are
+        # ignored (0: never), for at most ``timeout`` s at a time.
+        settings.acceleration_rejection = rejection
+        settings.rejection_timeout = timeout
         self._ahrs.set_settings(settings)
         self._last_t: float | None = None
 
@@ -204,7 +211,8 @@ class _XioRest:
         times, linear_part = self._t[lo:], self._linear[lo:]
         m = times.shape[0]
         c = np.concatenate([np.zeros((1, 3)), np.cumsum(linear_part, axis=0)])
-        starts = np.searchsorted(times, times - self.smoothing, side="right")
+        # At least the sample itself (a smoothing of 0 s: the acceleration as it is).
+        starts = np.minimum(np.searchsorted(times, times - self.smoothing, side="right"), np.arange(m))
         count = (np.arange(m) - starts + 1)[:, None]
         smoothed = (c[np.arange(m) + 1] - c[starts]) / count
         above = np.linalg.norm(smoothed, axis=1) > self.threshold
@@ -241,7 +249,11 @@ class StrapdownTracker(Tracker):
         # With Fusion, VQF runs beside it only for its gyro-bias estimate: Fusion levels with a
         # gain of 0.5/s, so an uncorrected 1 °/s bias would hold its tilt ~2° off.
         self._vqf = FusedOrientation(s.vqf) if s.orientation in ("vqf", "imufusion") else None
-        self._imufusion = _Imufusion(s.xio_fusion_gain) if s.orientation == "imufusion" else None
+        self._imufusion = (
+            _Imufusion(s.xio_fusion_gain, s.xio_acceleration_rejection, s.xio_rejection_timeout)
+            if s.orientation == "imufusion"
+            else None
+        )
         self._detector = RestDetector(s.rest)
         self._xio_rest = _XioRest(s.xio_threshold, s.xio_margin, s.xio_smoothing)
         # Every sample so far (a trial is minutes: tens of thousands of rows).
