@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 
 from phonepose.core.bounds import BoundSettings
+from phonepose.core.gait import GaitSettings
 from phonepose.core.move_smoother import SmootherSettings
 from phonepose.core.orientation import NOMINAL_SAMPLE_TIME
 from phonepose.core.quaternion import Array
@@ -53,6 +54,11 @@ HAND_RESTS = RestSettings(
 # sensor's noise) keeps the 1σ honest over every simulated move (tuned on seeds 0–99).
 ESKF_SMOOTHER = SmootherSettings(noise_density=0.0085)
 
+# A foot's swing turns the sensor by 10 rad/s and shakes it by 40 m/s²: the gyro's scale and
+# the accelerometer's gain count there as they never do in a hand's move, so a stride's
+# smoother lets them err more (fitted on the x-io walk, checked on the simulated walk).
+ESKF_STRIDES = replace(ESKF_SMOOTHER, accelerometer_gain_sigma=0.05, gyroscope_matrix_sigma=0.02)
+
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
     "eskf": (
@@ -60,10 +66,11 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "gyro at the real sample times and smoothed between its two rests (constant error "
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
         "velocity; velocity random walk; each rest's position pinned, the hand swaying about "
-        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate",
+        "it), rest to rest, with the displacement's 1σ; a foot's stance phases are rests "
+        "too, so a walk is solved stride by stride. VQF for the live estimate",
         _strapdown(
             "eskf",
-            version="eskf-5",
+            version="eskf-6",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
@@ -72,6 +79,9 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             end_rest=0.3,
             split_speed=0.05,
             offline_tilt=True,
+            gait=GaitSettings(),
+            gait_edge_margin=0.1,
+            gait_smoother=ESKF_STRIDES,
         ),
     ),
     "smoother": (

@@ -37,6 +37,7 @@ from phonepose.core.bounds import (
     turn_variance,
 )
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
+from phonepose.core.gait import GaitDetector, GaitSettings
 from phonepose.core.move_smoother import SmootherSettings, smooth_move
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
 from phonepose.core.quaternion import Array
@@ -146,6 +147,15 @@ class StrapdownSettings:
     offline_tilt: bool = False
     # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
     bounds: BoundSettings | None = None
+    # A foot's stance phases as rests too (``core.gait``); None: a hand's rests only. A
+    # stance is a rest whatever the gates say (the gait confirms it), is trimmed by
+    # ``gait_edge_margin`` only, keeps its boundaries, and the stride after it is solved like
+    # any move with the running filter's gyro bias (a stance is too short to measure one) and
+    # a foot's speed bound (``gait_fastest``) instead of a hand's.
+    gait: GaitSettings | None = None
+    gait_edge_margin: float = 0.02  # s
+    gait_fastest: float = 8.0  # m/s, a foot's swing reaches 2–3 × the walking speed
+    gait_smoother: SmootherSettings | None = None  # for strides; None: ``smoother``
 
 
 class _Imufusion:
@@ -255,6 +265,7 @@ class StrapdownTracker(Tracker):
             else None
         )
         self._detector = RestDetector(s.rest)
+        self._gait = None if s.gait is None else GaitDetector(s.gait)
         self._xio_rest = _XioRest(s.xio_threshold, s.xio_margin, s.xio_smoothing)
         # Every sample so far (a trial is minutes: tens of thousands of rows).
         self._t = np.zeros(0)
@@ -322,9 +333,18 @@ class StrapdownTracker(Tracker):
         """Rest flags of every sample so far, this block's included."""
         if self.settings.rest_detector == "xio":
             return self._xio_rest.update(samples.t, force_world - GRAVITY * UP)
-        return self._detector.update(
+        hand = self._detector.update(
             samples.t, samples.accelerometer, samples.gyroscope, force_world
         )
+        if self._gait is None:
+            return hand
+        return hand | self._gait.update(samples.t, samples.accelerometer, samples.gyroscope)
+
+    def _is_stance(self, start: int, stop: int) -> bool:
+        """Is rest [start, stop) a foot's stance (the gait's, with no hand's rest in it)?"""
+        if self._gait is None:
+            return False
+        return not bool(np.any(self._detector.rest[start:stop]))
 
     def _offset(self, start: int, stop: int) -> Array:
         """World acceleration offset over samples [start, stop) of a rest."""
@@ -352,7 +372,8 @@ class StrapdownTracker(Tracker):
 
     def _trim(self, start: int, stop: int) -> tuple[int, int]:
         """A rest without its edges (the hand leaving or arriving), at least one sample."""
-        margin = self.settings.edge_margin
+        s = self.settings
+        margin = s.gait_edge_margin if self._is_stance(start, stop) else s.edge_margin
         if start > 0:
             start = min(stop - 1, int(np.searchsorted(self._t, self._t[start] + margin)))
         stop = max(
@@ -603,6 +624,8 @@ class StrapdownTracker(Tracker):
             return self._candidate_list
         xio = self.settings.rest_detector == "xio"
         final = self._xio_rest.final_before if xio else self._detector.final_before
+        if self._gait is not None:
+            final = min(final, self._gait.final_before)
         intervals = self._intervals.update(self._flags, self._t, final)
         if xio:
             # x-io style: every stationary period counts, but a blip is not one (a hand's
@@ -647,7 +670,7 @@ class StrapdownTracker(Tracker):
         start, _ = self._trim(*candidate)
         closed = candidate[1] < n
         lasted = self._t[candidate[1] - 1] - self._t[candidate[0]]
-        if lasted >= s.long_rest or not s.gates:
+        if lasted >= s.long_rest or not s.gates or self._is_stance(*candidate):
             return True
         # The flags of the last fraction of a second are not final when the recording ends.
         ending = self._t[n - 1] - self._t[candidate[1] - 1] <= s.rest.window
@@ -725,7 +748,11 @@ class StrapdownTracker(Tracker):
                 continue
             if not final and not self._end_window_ready(candidate):
                 break
-            if self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move:
+            stride = self._is_stance(*candidate) or self._is_stance(*last)
+            if (
+                not stride
+                and self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move
+            ):
                 # Too short to be a move (a twitch): the rest goes on, nothing moved.
                 if dry:
                     return None
@@ -952,7 +979,16 @@ class StrapdownTracker(Tracker):
         rest_start, rest_stop = last
         next_start, next_stop = rest
         trimmed_start = next_start
-        rest_stop, next_start = self._refine(rest_start, rest_stop, next_start, next_stop)
+        # A stance's boundaries stay: its still samples are few, and the swing's shake
+        # reaches into any smoothing of them.
+        stance_before = self._is_stance(rest_start, rest_stop)
+        stance_after = self._is_stance(next_start, next_stop)
+        refined_stop, refined_start = self._refine(rest_start, rest_stop, next_start, next_stop)
+        if not stance_before:
+            rest_stop = refined_stop
+        if not stance_after:
+            next_start = refined_start
+        stride = stance_before or stance_after
         # Only a rest that began later than found holds from its refined start.
         self._refined_start = next_start if next_start != trimmed_start else None
         begin = self._begin.get(hold_from, hold_from)
@@ -969,10 +1005,15 @@ class StrapdownTracker(Tracker):
             [self._gyroscope[rest_start:rest_stop], self._gyroscope[next_start:e]]
         )
         bias = at_rest.mean(axis=0)
+        if stride:
+            # A stance's fraction of a second, the foot rolling, measures no bias: the running
+            # filter's estimate at the rest before.
+            bias = self._gyroscope_bias[rest_stop - 1]
         span = slice(a, e)
         held = self._orientation_final[begin]
         start_orientation = level(held, self._calibrated[a:rest_stop].mean(axis=0))
-        settings = replace(s.smoother, rounding_step=self._rounding_step(span))
+        smoother = s.gait_smoother if stride and s.gait_smoother is not None else s.smoother
+        settings = replace(smoother, rounding_step=self._rounding_step(span))
         move = smooth_move(
             self._t[span],
             self._gyroscope[span] - bias,
@@ -994,6 +1035,7 @@ class StrapdownTracker(Tracker):
             move.position[local],
             move.velocity[local],
             move.displacement_covariance,
+            stride=stride,
         )
         end = self._position[next_start].copy()
         self._hold(next_start, self._t.shape[0], end)
@@ -1017,11 +1059,15 @@ class StrapdownTracker(Tracker):
         position: Array,
         velocity: Array,
         covariance: Array,
+        *,
+        stride: bool = False,
     ) -> tuple[Array, str | None]:
         """Write a solved move's samples [first, last] (``position`` relative to ``base``),
         bounded by what a hand can do (``core.bounds``) when the tracker has bounds; the
         displacement's covariance and why the move is unresolved (or None)."""
         bounds = self.settings.bounds
+        if bounds is not None and stride:
+            bounds = replace(bounds, fastest_hand=self.settings.gait_fastest)
         rows = slice(first, last + 1)
         self._solved_velocity = (first, velocity)  # as solved, before any bound
         if bounds is None:
