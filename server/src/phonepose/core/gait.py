@@ -10,7 +10,8 @@ part of a gait, and conservatively:
 - a sample is *quiet* when |ω| < ``quiet_rate`` and | |a| − g | < ``quiet_acceleration``
   (the device-frame accelerometer's norm: no orientation needed);
 - quiet runs split by a gap of at most ``merge_gap`` s in which |ω| stays under
-  ``merge_rate`` are one run (a foot rolling onto its toe, a browser's rounding);
+  ``merge_rate`` and | |a| − g | under ``merge_acceleration`` are one run (a foot rolling
+  onto its toe, a browser's rounding); a run shorter than a stance is part of the swing;
 - a *stance candidate* is a run of ``shortest_stance``–``longest_stance`` s (and three
   samples or more) that has ended;
 - two consecutive runs are *linked* by a *swing* when the gap between them lasts
@@ -43,6 +44,7 @@ class GaitSettings:
     quiet_acceleration: float = 1.5  # m/s², max | |a| − g | of a stance sample
     merge_gap: float = 0.1  # s, quiet runs split by a shorter stir are one run
     merge_rate: float = 1.5  # rad/s, ... if |ω| stays under this in the stir
+    merge_acceleration: float = 3.0  # m/s², ... and | |a| − g | under this
     shortest_stance: float = 0.05  # s
     longest_stance: float = 1.0  # s, a longer still run is a rest (``core.rest`` finds it)
     shortest_swing: float = 0.25  # s
@@ -93,10 +95,22 @@ def stances(t: Array, rate: Array, deviation: Array, settings: GaitSettings) -> 
     merged: list[list[int]] = [[int(starts[0]), int(stops[0])]]
     for a, b in zip(starts[1:].tolist(), stops[1:].tolist(), strict=True):
         last = merged[-1]
-        if t[a] - t[last[1] - 1] <= s.merge_gap and float(rate[last[1] : a].max()) < s.merge_rate:
+        gap = slice(last[1], a)
+        if (
+            t[a] - t[last[1] - 1] <= s.merge_gap
+            and float(rate[gap].max()) < s.merge_rate
+            and float(deviation[gap].max()) < s.merge_acceleration
+        ):
             last[1] = b
         else:
             merged.append([a, b])
+    # A quiet moment too short to be a stance (the heel strike's jolt passing through g)
+    # is part of the swing around it.
+    merged = [
+        [a, b]
+        for a, b in merged
+        if b - a >= 3 and t[b - 1] - t[a] >= s.shortest_stance or a == 0 or b >= n
+    ]
     m = len(merged)
     candidate = np.zeros(m, dtype=bool)
     for i, (a, b) in enumerate(merged):
@@ -108,9 +122,7 @@ def stances(t: Array, rate: Array, deviation: Array, settings: GaitSettings) -> 
         if not ended and i + 1 < m:
             ended = t[merged[i + 1][0]] - t[b - 1] > s.merge_gap
         lasted = t[b - 1] - t[a]
-        candidate[i] = (
-            ended and b - a >= 3 and s.shortest_stance <= lasted <= s.longest_stance
-        )
+        candidate[i] = ended and b - a >= 3 and s.shortest_stance <= lasted <= s.longest_stance
     link = np.zeros(max(m - 1, 0), dtype=bool)
     for i in range(m - 1):
         if not (candidate[i] and candidate[i + 1]):

@@ -1170,6 +1170,130 @@ def simulate(
     return Recording(samples=samples, truth=truth, metadata=metadata)
 
 
+# A sensor on a shoe walking a closed loop (``simulate_walk``): strides along the sides of a
+# regular polygon, each a swing between two stance phases in which the foot is still.
+WALK_STRIDES_RANGE = (12, 20)  # strides, the loop's sides (it closes after one turn)
+WALK_STRIDE_LENGTH_RANGE = (1.2, 1.6)  # m
+WALK_SWING_RANGE = (0.6, 0.9)  # s, the foot in the air
+WALK_STANCE_RANGE = (0.15, 0.5)  # s, the foot flat on the ground
+WALK_LIFT_RANGE = (0.05, 0.12)  # m, the swing's peak height
+WALK_PITCH_RANGE = (0.6, 0.9)  # rad, the swing's toe-off/heel-strike pitch amplitude
+WALK_IMPACT_RANGE = (15.0, 30.0)  # m/s², the heel strike's peak (down, then back up)
+WALK_IMPACT_DURATION = 0.03  # s, each half of the heel strike
+WALK_REST = (2.0, 3.0)  # s, standing still before and after the walk
+
+
+def _swing_pitch(start: float, duration: float, amplitude: float) -> TimeFunction:
+    """θ = A sin(2πτ) sin²(πτ) about the foot's lateral axis over one swing (τ in [0, 1]):
+    toe down at toe-off, toe up before heel strike, still at both ends."""
+
+    def function(t: Array) -> tuple[Array, Array, Array]:
+        tau = np.clip((t - start) / duration, 0.0, 1.0)
+        inside = ((t - start) > 0.0) & ((t - start) < duration)
+        w = 2.0 * np.pi
+        # sin(2πτ) sin²(πτ) = (sin wτ − ½ sin 2wτ) / 2
+        angle = 0.5 * amplitude * (np.sin(w * tau) - 0.5 * np.sin(2 * w * tau))
+        rate = 0.5 * amplitude * w * (np.cos(w * tau) - np.cos(2 * w * tau)) / duration
+        accel = 0.5 * amplitude * w * w * (2 * np.sin(2 * w * tau) - np.sin(w * tau)) / duration**2
+        return angle, np.where(inside, rate, 0.0), np.where(inside, accel, 0.0)
+
+    return function
+
+
+def simulate_walk(
+    *,
+    seed: int = 0,
+    rate_hz: float = 60.0,
+    ideal: bool = False,
+    phone: PhoneErrors | None = None,
+    variation: Variation | None = None,
+) -> Recording:
+    """A foot-mounted sensor walking a closed loop: it ends where it started.
+
+    The loop is a regular polygon of 12–20 sides of 1.2–1.6 m (world x along the first), one
+    stride per side: the foot rests 2–3 s, then swings (0.6–0.9 s: a minimum-jerk stride
+    lifted 5–12 cm, pitched ±0.6–0.9 rad, turned to the next side's heading, ending in a heel strike of 15–30 m/s²) between stance
+    phases of 0.15–0.5 s, and rests again at the start. Device x points forward, z up.
+    Without a hand (a shoe does not sway); the phone's sensor errors and the browser's
+    delivery as in :func:`simulate` (drops off unless ``variation`` asks for them).
+    Metadata: as :func:`simulate`'s, with ``strides`` and ``stances`` (start_s, end_s).
+    """
+    variation = variation or Variation(drop_scale=0.0)
+    phone = _choose_phone(seed, ideal, phone)
+    draw = np.random.default_rng([seed, _FAMILY_STREAM, 101])
+    rng = np.random.default_rng([seed, _RUN_STREAM, 101])
+    sides = int(draw.integers(WALK_STRIDES_RANGE[0], WALK_STRIDES_RANGE[1] + 1))
+    length = float(draw.uniform(*WALK_STRIDE_LENGTH_RANGE))
+    lift = float(draw.uniform(*WALK_LIFT_RANGE))
+    pitch = float(draw.uniform(*WALK_PITCH_RANGE))
+    turn = 2.0 * np.pi / sides
+    clock = float(draw.uniform(*WALK_REST))
+    translations: list[TimeFunction] = []
+    yaw_steps: list[TimeFunction] = []
+    pitches: list[TimeFunction] = []
+    moves: list[tuple[float, float]] = []
+    stances: list[list[float]] = []
+    for side in range(sides):
+        swing = float(draw.uniform(*WALK_SWING_RANGE))
+        heading = side * turn
+        step = length * np.array([np.cos(heading), np.sin(heading), 0.0])
+        translations.append(_lifted_line(clock, swing, step, lift))
+        # The heel strike at the swing's end: a jolt down and back, no net displacement.
+        impact = float(draw.uniform(*WALK_IMPACT_RANGE))
+        strike = clock + swing - 2.0 * WALK_IMPACT_DURATION
+        translations.append(_tap(strike, WALK_IMPACT_DURATION, impact, -UP))
+        translations.append(_tap(strike + WALK_IMPACT_DURATION, WALK_IMPACT_DURATION, impact, UP))
+        if side < sides - 1:
+            # Turned toward the next side during the swing (the last one ends facing forward
+            # again after a full turn: it turns back to the first heading, 2π later).
+            yaw_steps.append(_angle_step(clock, swing, turn))
+        else:
+            yaw_steps.append(_angle_step(clock, swing, turn - 2.0 * np.pi))
+        pitches.append(_swing_pitch(clock, swing, pitch))
+        moves.append((clock, clock + swing))
+        clock += swing
+        if side < sides - 1:
+            stance = float(draw.uniform(*WALK_STANCE_RANGE))
+            stances.append([clock, clock + stance])
+            clock += stance
+    duration = clock + float(draw.uniform(*WALK_REST))
+
+    def summed(functions: Sequence[TimeFunction]) -> TimeFunction:
+        def function(t: Array) -> tuple[Array, Array, Array]:
+            parts = [f(t) for f in functions]
+            return (
+                sum(p[0] for p in parts),
+                sum(p[1] for p in parts),
+                sum(p[2] for p in parts),
+            )  # type: ignore[return-value]
+
+        return function
+
+    motion = _Motion(
+        tuple(translations),
+        (_Rotation(_Z_AXIS, summed(yaw_steps)), _Rotation(_Y_AXIS, summed(pitches))),
+        tuple(moves),
+        duration,
+    )
+    samples, truth, metadata = _render(
+        motion, phone=phone, rate_hz=rate_hz, ideal=ideal, rng=rng, variation=variation
+    )
+    metadata = {
+        "trajectory": "foot_walk",
+        "seed": seed,
+        **metadata,
+        "variation": asdict(variation),
+        "strides": sides,
+        "stride_length_m": length,
+        "path_length_m": sides * length,
+        "loop_closed": True,
+        "stances": stances,
+        "moves": _describe_moves(motion),
+        "rests": _rests(motion.moves, motion.duration),
+    }
+    return Recording(samples=samples, truth=truth, metadata=metadata)
+
+
 def _placement_rotation(rng: np.random.Generator, placement_error_deg: float) -> Array:
     """A small random rotation: each device-axis component of its vector ~ N(0, error)."""
     return quat.from_rotation_vector(rng.normal(0.0, placement_error_deg * DEG, 3))

@@ -370,10 +370,25 @@ class StrapdownTracker(Tracker):
         until = self._t[rest_start] + 0.75 * self.settings.rest.window
         return max(rest_start + 1, int(np.searchsorted(self._t, until, side="right")))
 
+    def _trim_stance(self, start: int, stop: int) -> tuple[int, int]:
+        """A stance without ``gait_edge_margin`` s at each end (the foot landing, rolling
+        off), keeping at least its middle three samples (the smoother pins two or more)."""
+        margin = self.settings.gait_edge_margin
+        first = int(np.searchsorted(self._t, self._t[start] + margin))
+        last = int(np.searchsorted(self._t, self._t[stop - 1] - margin, side="right"))
+        if last - first >= 3:
+            return first, last
+        if stop - start <= 3:
+            return start, stop
+        middle = (start + stop) // 2
+        return middle - 1, middle + 2
+
     def _trim(self, start: int, stop: int) -> tuple[int, int]:
         """A rest without its edges (the hand leaving or arriving), at least one sample."""
         s = self.settings
-        margin = s.gait_edge_margin if self._is_stance(start, stop) else s.edge_margin
+        if self._is_stance(start, stop):
+            return self._trim_stance(start, stop)
+        margin = s.edge_margin
         if start > 0:
             start = min(stop - 1, int(np.searchsorted(self._t, self._t[start] + margin)))
         stop = max(
