@@ -50,7 +50,7 @@ class GaitSettings:
     shortest_swing: float = 0.25  # s
     longest_swing: float = 1.5  # s
     swing_rate: float = 4.0  # rad/s, peak |ω| of a swing (a hand's fast moves reach ~2–6)
-    swing_acceleration: float = 10.0  # m/s², peak | |a| − g | (a hand's fast moves: ≤ 5)
+    swing_acceleration: float = 8.0  # m/s², peak | |a| − g | (a hand's fast moves: ≤ 5)
     chain: int = 3  # consecutive linked candidates that make a walk
 
     @property

@@ -1179,7 +1179,7 @@ WALK_STANCE_RANGE = (0.15, 0.5)  # s, the foot flat on the ground
 WALK_LIFT_RANGE = (0.05, 0.12)  # m, the swing's peak height
 WALK_PITCH_RANGE = (0.6, 0.9)  # rad, the swing's toe-off/heel-strike pitch amplitude
 WALK_IMPACT_RANGE = (15.0, 30.0)  # m/s², the heel strike's peak (down, then back up)
-WALK_IMPACT_DURATION = 0.03  # s, each half of the heel strike
+WALK_IMPACT_DURATION_RANGE = (0.04, 0.06)  # s, each half of the heel strike
 WALK_REST = (2.0, 3.0)  # s, standing still before and after the walk
 
 
@@ -1240,9 +1240,10 @@ def simulate_walk(
         translations.append(_lifted_line(clock, swing, step, lift))
         # The heel strike at the swing's end: a jolt down and back, no net displacement.
         impact = float(draw.uniform(*WALK_IMPACT_RANGE))
-        strike = clock + swing - 2.0 * WALK_IMPACT_DURATION
-        translations.append(_tap(strike, WALK_IMPACT_DURATION, impact, -UP))
-        translations.append(_tap(strike + WALK_IMPACT_DURATION, WALK_IMPACT_DURATION, impact, UP))
+        half = float(draw.uniform(*WALK_IMPACT_DURATION_RANGE))
+        strike = clock + swing - 2.0 * half
+        translations.append(_tap(strike, half, impact, -UP))
+        translations.append(_tap(strike + half, half, impact, UP))
         if side < sides - 1:
             # Turned toward the next side during the swing (the last one ends facing forward
             # again after a full turn: it turns back to the first heading, 2π later).

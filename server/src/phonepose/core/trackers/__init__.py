@@ -55,9 +55,16 @@ HAND_RESTS = RestSettings(
 ESKF_SMOOTHER = SmootherSettings(noise_density=0.0085)
 
 # A foot's swing turns the sensor by 10 rad/s and shakes it by 40 m/s²: the gyro's scale and
-# the accelerometer's gain count there as they never do in a hand's move, so a stride's
-# smoother lets them err more (fitted on the x-io walk, checked on the simulated walk).
-ESKF_STRIDES = replace(ESKF_SMOOTHER, accelerometer_gain_sigma=0.05, gyroscope_matrix_sigma=0.02)
+# the accelerometer's gain count there as they never do in a hand's move, and a stance's
+# fraction of a second cannot tell an uncalibrated accelerometer's bias from tilt, so a
+# stride's smoother lets them err more (fitted on the x-io walk and on simulated walks,
+# seeds 0–99).
+ESKF_STRIDES = replace(
+    ESKF_SMOOTHER,
+    accelerometer_gain_sigma=0.05,
+    gyroscope_matrix_sigma=0.02,
+    accelerometer_bias_sigma=0.3,
+)
 
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
