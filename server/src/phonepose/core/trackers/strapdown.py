@@ -156,6 +156,12 @@ class StrapdownSettings:
     gait_edge_margin: float = 0.02  # s
     gait_fastest: float = 8.0  # m/s, a foot's swing reaches 2–3 × the walking speed
     gait_smoother: SmootherSettings | None = None  # for strides; None: ``smoother``
+    # What a stride's smoother leaves out (the heel strike's jolt a browser samples at a few
+    # points, its timing jitter): σ per axis (k · dt + c) · the stride's length, dt the median
+    # sample interval, (k, c) horizontal then vertical. Fitted on simulated walks (seeds 0–99,
+    # 60–200 Hz): 1σ 60–79 % and 2σ 91–96 % per axis and rate.
+    gait_sampling_error: tuple[float, float] = (1.3, 2.4)  # 1/s
+    gait_stride_error: tuple[float, float] = (0.0, 0.002)  # –
 
 
 class _Imufusion:
@@ -1101,6 +1107,8 @@ class StrapdownTracker(Tracker):
         covariance = bounds.smoother_scale**2 * covariance + np.eye(3) * turn_variance(
             duration, tilt_turned, yaw_turned, bounds
         )
+        if stride:
+            covariance = covariance + self._stride_variance(rows, relative[-1])
         bound = bound_move(
             duration=duration,
             covariance=covariance,
@@ -1129,6 +1137,15 @@ class StrapdownTracker(Tracker):
         self._position[rows] = base + weight * travelled
         self._velocity[rows] = weight * reckoned
         return bound.covariance, bound.unresolved
+
+    def _stride_variance(self, rows: slice, displacement: Array) -> Array:
+        """The covariance (m², diagonal) a stride's smoother leaves out (see the settings)."""
+        s = self.settings
+        dt = float(np.median(np.diff(self._t[rows]))) if rows.stop - rows.start > 1 else 0.0
+        length = float(np.linalg.norm(displacement))
+        horizontal = (s.gait_sampling_error[0] * dt + s.gait_stride_error[0]) * length
+        vertical = (s.gait_sampling_error[1] * dt + s.gait_stride_error[1]) * length
+        return np.diag(np.square([horizontal, horizontal, vertical]))
 
     def _tail(self) -> int:
         """Poses after the last accepted rest: held while it lasts, then integrated.
