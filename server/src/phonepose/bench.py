@@ -107,6 +107,9 @@ CALIBRATION_MIN_POSE_S = 1.5  # s, shortest still pose for the Tyrex calibration
 # browser's rounding leave about 1 mg; a bias or gain error of 0.3 % leaves 3 mg and more.
 CALIBRATION_RESIDUAL_LIMIT_MG = 3.0
 GRADES = ("recorded", "browser")
+# A foot's methods: run on the walks (recordings whose sidecar says the loop closes), beside
+# the default, not on hands' motion.
+WALK_TRACKERS = ("xio-foot",)
 
 
 # --- Requirements on the default tracker with six-face calibration: (label, key, limit) ---
@@ -707,6 +710,8 @@ def dataset_job(path_text: str, grade: str, tracker_names: Sequence[str]) -> dic
         return out
     per_tracker: dict[str, Any] = {}
     for name in tracker_names:
+        if name in WALK_TRACKERS and not sidecar.get("loop_closed"):
+            continue
         if name.endswith("-os") and not recording.samples.has_os_orientation:
             per_tracker[name] = {"skipped": "no os_q columns"}
             continue
@@ -962,7 +967,7 @@ def run_accuracy(
     trajectories: Sequence[str] = sim.TRAJECTORIES,
     thesis_seeds: Sequence[int] | None = None,
 ) -> AccuracyResult:
-    names = _tracker_order(trackers.names())
+    names = [n for n in _tracker_order(trackers.names()) if n not in WALK_TRACKERS]
     default = trackers.default_name()
     combinations = combinations_for(names, quick=quick)
     started = time.perf_counter()
@@ -1032,7 +1037,7 @@ def run_accuracy(
         result.datasets = {
             "folder": str(datasets),
             "absent": False,
-            "recordings": run_datasets(datasets, names),
+            "recordings": run_datasets(datasets, [*names, *WALK_TRACKERS]),
         }
         log.info("real recordings in %.1f s", time.perf_counter() - started)
     started = time.perf_counter()
@@ -1294,12 +1299,38 @@ def _sections(
             "Real recordings (as recorded, and at browser grade: 60 Hz ± 3 ms, 0.1 m/s², 0.1 °/s)",
             table(headers, rows),
         ]
+        walks = walk_verdicts(result)
+        if walks:
+            out += [
+                "Walks: the default's loop closure against x-io's own method (xio-foot)",
+                "\n".join(walks),
+            ]
         if calibration_rows:
             out += [
                 "Calibration on a real recording (min pose 1.5 s)",
                 table(CALIBRATION_HEADERS, calibration_rows),
             ]
     return out
+
+
+def walk_verdicts(result: AccuracyResult) -> list[str]:
+    """Per walk and grade: the default's loop closure against x-io's own method's (PASS when
+    it closes at least as well)."""
+    default = result.default_tracker
+    lines = []
+    for job in result.datasets.get("recordings", []):
+        figures = job.get("trackers", {})
+        ours = figures.get(default, {}).get("loop_closure_percent")
+        for reference in WALK_TRACKERS:
+            theirs = figures.get(reference, {}).get("loop_closure_percent")
+            if ours is None or theirs is None:
+                continue
+            verdict = "PASS" if ours <= theirs else "FAIL"
+            lines.append(
+                f"- {verdict}: {job['recording']} ({job['grade']}) loop closes to "
+                f"{ours:.2f} % with {default}, {theirs:.2f} % with {reference}"
+            )
+    return lines
 
 
 def _verdict_lines(result: AccuracyResult) -> list[str]:
@@ -1401,10 +1432,11 @@ REAL_RECORDINGS_NOTE = (
     "of the tracked displacement over the next 2 s / 5 s against the truth's, both in their start "
     "frames (truth frame fixed by its first valid pose), median over the rest ends; end err = "
     "position error at the last valid truth sample. x-io walk: loop % = |final position| as % of "
-    "25 m. moves = replay segments; rests = runs of the tracker's own rest flags (– for seed, "
-    "which has none). Browser grade: 60 Hz events with N(0, 3 ms) interval jitter, accelerometer "
-    "and gyroscope interpolated linearly and rounded to 0.1 m/s² and 0.1 °/s. smoother-os needs "
-    "os_q columns, which these recordings lack."
+    "25 m; xio-foot (x-io Gait-Tracking's own method for a foot: 3 m/s² threshold, 0.1 s margin) "
+    "runs on the walk only. moves = replay segments; rests = runs of the tracker's own rest "
+    "flags (– for seed, which has none). Browser grade: 60 Hz events with N(0, 3 ms) interval "
+    "jitter, accelerometer and gyroscope interpolated linearly and rounded to 0.1 m/s² and "
+    "0.1 °/s. smoother-os needs os_q columns, which these recordings lack."
 )
 
 

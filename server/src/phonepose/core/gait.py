@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from phonepose.core.quaternion import Array
 
@@ -68,7 +69,7 @@ class GaitSettings:
         return 2.0 * self.lookahead + 1.0
 
 
-def _runs(mask: Array) -> tuple[Array, Array]:
+def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """[start, stop) of every run of True."""
     padded = np.zeros(mask.shape[0] + 2, dtype=np.int8)
     padded[1:-1] = mask
@@ -109,7 +110,7 @@ def stances(t: Array, rate: Array, deviation: Array, settings: GaitSettings) -> 
     merged = [
         [a, b]
         for a, b in merged
-        if b - a >= 3 and t[b - 1] - t[a] >= s.shortest_stance or a == 0 or b >= n
+        if (b - a >= 3 and t[b - 1] - t[a] >= s.shortest_stance) or a == 0 or b >= n
     ]
     m = len(merged)
     candidate = np.zeros(m, dtype=bool)

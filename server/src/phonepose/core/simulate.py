@@ -1212,8 +1212,9 @@ def simulate_walk(
 
     The loop is a regular polygon of 12–20 sides of 1.2–1.6 m (world x along the first), one
     stride per side: the foot rests 2–3 s, then swings (0.6–0.9 s: a minimum-jerk stride
-    lifted 5–12 cm, pitched ±0.6–0.9 rad, turned to the next side's heading, ending in a heel strike of 15–30 m/s²) between stance
-    phases of 0.15–0.5 s, and rests again at the start. Device x points forward, z up.
+    lifted 5–12 cm, pitched ±0.6–0.9 rad, turned to the next side's heading, ending in a
+    heel strike of 15–30 m/s²) between stance phases of 0.15–0.5 s, and rests again at the
+    start. Device x points forward, z up.
     Without a hand (a shoe does not sway); the phone's sensor errors and the browser's
     delivery as in :func:`simulate` (drops off unless ``variation`` asks for them).
     Metadata: as :func:`simulate`'s, with ``strides`` and ``stances`` (start_s, end_s).

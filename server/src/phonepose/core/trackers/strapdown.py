@@ -228,7 +228,9 @@ class _XioRest:
         m = times.shape[0]
         c = np.concatenate([np.zeros((1, 3)), np.cumsum(linear_part, axis=0)])
         # At least the sample itself (a smoothing of 0 s: the acceleration as it is).
-        starts = np.minimum(np.searchsorted(times, times - self.smoothing, side="right"), np.arange(m))
+        starts = np.minimum(
+            np.searchsorted(times, times - self.smoothing, side="right"), np.arange(m)
+        )
         count = (np.arange(m) - starts + 1)[:, None]
         smoothed = (c[np.arange(m) + 1] - c[starts]) / count
         above = np.linalg.norm(smoothed, axis=1) > self.threshold
@@ -344,7 +346,8 @@ class StrapdownTracker(Tracker):
         )
         if self._gait is None:
             return hand
-        return hand | self._gait.update(samples.t, samples.accelerometer, samples.gyroscope)
+        stance = self._gait.update(samples.t, samples.accelerometer, samples.gyroscope)
+        return np.logical_or(hand, stance)
 
     def _is_stance(self, start: int, stop: int) -> bool:
         """Is rest [start, stop) a foot's stance (the gait's, with no hand's rest in it)?"""
