@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 
 from phonepose.core.bounds import BoundSettings
+from phonepose.core.gait import GaitSettings
 from phonepose.core.move_smoother import SmootherSettings
 from phonepose.core.orientation import NOMINAL_SAMPLE_TIME
 from phonepose.core.quaternion import Array
@@ -53,6 +54,18 @@ HAND_RESTS = RestSettings(
 # sensor's noise) keeps the 1σ honest over every simulated move (tuned on seeds 0–99).
 ESKF_SMOOTHER = SmootherSettings(noise_density=0.0085)
 
+# A foot's swing turns the sensor by 10 rad/s and shakes it by 40 m/s²: the gyro's scale and
+# the accelerometer's gain count there as they never do in a hand's move, and a stance's
+# fraction of a second cannot tell an uncalibrated accelerometer's bias from tilt, so a
+# stride's smoother lets them err more (fitted on the x-io walk and on simulated walks,
+# seeds 0–99).
+ESKF_STRIDES = replace(
+    ESKF_SMOOTHER,
+    accelerometer_gain_sigma=0.05,
+    gyroscope_matrix_sigma=0.02,
+    accelerometer_bias_sigma=0.3,
+)
+
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
     "eskf": (
@@ -60,11 +73,12 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "gyro at the real sample times and smoothed between its two rests (constant error "
         "states: attitude, gyro bias and 3×3 matrix error, accelerometer bias and gain, "
         "velocity; velocity random walk; each rest's position pinned, the hand swaying about "
-        "it), rest to rest, with the displacement's 1σ. VQF for the live estimate, its heading and "
+        "it), rest to rest, with the displacement's 1σ; a foot's stance phases are rests "
+        "too, so a walk is solved stride by stride. VQF for the live estimate, its heading and "
         "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
-            version="eskf-7",
+            version="eskf-8",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
@@ -76,6 +90,9 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             edge_margin=0.08,
             split_speed=0.05,
             offline_tilt=True,
+            gait=GaitSettings(),
+            gait_edge_margin=0.1,
+            gait_smoother=ESKF_STRIDES,
         ),
     ),
     "smoother": (
@@ -99,6 +116,27 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             rest_detector="xio",
             two_sided_attitude=False,
             gates=False,
+        ),
+    ),
+    "xio-foot": (
+        "x-io Gait-Tracking's own method for a foot, to compare on walks: Fusion AHRS, "
+        "|linear acceleration| over 3 m/s² is moving, widened by 0.1 s on both sides, every "
+        "stationary period a rest, linear velocity de-drift between them",
+        _strapdown(
+            "xio-foot",
+            version="1",
+            orientation="imufusion",
+            correction="linear",
+            rest_detector="xio",
+            two_sided_attitude=False,
+            gates=False,
+            xio_threshold=3.0,
+            xio_margin=0.1,
+            xio_smoothing=0.0,
+            xio_minimum_rest=0.0,
+            xio_acceleration_rejection=10.0,
+            xio_rejection_timeout=5.0,
+            minimum_move=0.0,
         ),
     ),
     SeedTracker.name: (SeedTracker.description, _seed),

@@ -38,6 +38,7 @@ from phonepose.core.bounds import (
     turned_in_place,
 )
 from phonepose.core.drift import GRAVITY, DriftSettings, integrate, linear_dedrift, map_dedrift
+from phonepose.core.gait import GaitDetector, GaitSettings
 from phonepose.core.move_smoother import SmootherSettings, smooth_move
 from phonepose.core.orientation import FusedOrientation, OrientationSettings
 from phonepose.core.quaternion import Array
@@ -136,6 +137,9 @@ class StrapdownSettings:
     xio_minimum_rest: float = 0.5  # s, a shorter stationary period is ignored
     # Fusion's levelling gain: lower, it leaves the calibration's tilt in the rests (missed).
     xio_fusion_gain: float = 0.5  # –, x-io Gait-Tracking's setting
+    # Fusion's acceleration rejection (°, 0: off) and its timeout (s); x-io's foot: 10° and 5 s.
+    xio_acceleration_rejection: float = 0.0
+    xio_rejection_timeout: float = 0.0
     gates: bool = True  # check candidate rests against the velocity since the last rest
     # m/s; a refused candidate the move smoothed between its two rests crosses slower than
     # this is a rest after all (error-state smoother only; None: never).
@@ -144,6 +148,21 @@ class StrapdownSettings:
     offline_tilt: bool = False
     # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
     bounds: BoundSettings | None = None
+    # A foot's stance phases as rests too (``core.gait``); None: a hand's rests only. A
+    # stance is a rest whatever the gates say (the gait confirms it), is trimmed by
+    # ``gait_edge_margin`` only, keeps its boundaries, and the stride after it is solved like
+    # any move with the running filter's gyro bias (a stance is too short to measure one) and
+    # a foot's speed bound (``gait_fastest``) instead of a hand's.
+    gait: GaitSettings | None = None
+    gait_edge_margin: float = 0.02  # s
+    gait_fastest: float = 8.0  # m/s, a foot's swing reaches 2–3 × the walking speed
+    gait_smoother: SmootherSettings | None = None  # for strides; None: ``smoother``
+    # What a stride's smoother leaves out (the heel strike's jolt a browser samples at a few
+    # points, its timing jitter): σ per axis (k · dt + c) · the stride's length, dt the median
+    # sample interval, (k, c) horizontal then vertical. Fitted on simulated walks (seeds 0–99,
+    # 60–200 Hz): 1σ 60–79 % and 2σ 91–96 % per axis and rate.
+    gait_sampling_error: tuple[float, float] = (1.3, 2.4)  # 1/s
+    gait_stride_error: tuple[float, float] = (0.0, 0.002)  # –
 
 
 def _peak_rate(t: Array, velocity: Array, window: float) -> float:
@@ -161,12 +180,16 @@ def _peak_rate(t: Array, velocity: Array, window: float) -> float:
 class _Imufusion:
     """x-io Fusion AHRS, sample by sample with the real dt (it takes deg/s and g)."""
 
-    def __init__(self, gain: float) -> None:
+    def __init__(self, gain: float, rejection: float = 0.0, timeout: float = 0.0) -> None:
         import imufusion
 
         self._ahrs = imufusion.Ahrs()
         settings = imufusion.AhrsSettings(sample_rate=60.0, convention=imufusion.CONVENTION_NWU)
         settings.gain = gain
+        # Accelerometer readings more than ``rejection`` ° from the filter's gravity are
+        # ignored (0: never), for at most ``timeout`` s at a time.
+        settings.acceleration_rejection = rejection
+        settings.rejection_timeout = timeout
         self._ahrs.set_settings(settings)
         self._last_t: float | None = None
 
@@ -217,7 +240,10 @@ class _XioRest:
         times, linear_part = self._t[lo:], self._linear[lo:]
         m = times.shape[0]
         c = np.concatenate([np.zeros((1, 3)), np.cumsum(linear_part, axis=0)])
-        starts = np.searchsorted(times, times - self.smoothing, side="right")
+        # At least the sample itself (a smoothing of 0 s: the acceleration as it is).
+        starts = np.minimum(
+            np.searchsorted(times, times - self.smoothing, side="right"), np.arange(m)
+        )
         count = (np.arange(m) - starts + 1)[:, None]
         smoothed = (c[np.arange(m) + 1] - c[starts]) / count
         above = np.linalg.norm(smoothed, axis=1) > self.threshold
@@ -254,8 +280,13 @@ class StrapdownTracker(Tracker):
         # With Fusion, VQF runs beside it only for its gyro-bias estimate: Fusion levels with a
         # gain of 0.5/s, so an uncorrected 1 °/s bias would hold its tilt ~2° off.
         self._vqf = FusedOrientation(s.vqf) if s.orientation in ("vqf", "imufusion") else None
-        self._imufusion = _Imufusion(s.xio_fusion_gain) if s.orientation == "imufusion" else None
+        self._imufusion = (
+            _Imufusion(s.xio_fusion_gain, s.xio_acceleration_rejection, s.xio_rejection_timeout)
+            if s.orientation == "imufusion"
+            else None
+        )
         self._detector = RestDetector(s.rest)
+        self._gait = None if s.gait is None else GaitDetector(s.gait)
         self._xio_rest = _XioRest(s.xio_threshold, s.xio_margin, s.xio_smoothing)
         # Every sample so far (a trial is minutes: tens of thousands of rows).
         self._t = np.zeros(0)
@@ -359,9 +390,19 @@ class StrapdownTracker(Tracker):
         """Rest flags of every sample so far, this block's included."""
         if self.settings.rest_detector == "xio":
             return self._xio_rest.update(samples.t, force_world - GRAVITY * UP)
-        return self._detector.update(
+        hand = self._detector.update(
             samples.t, samples.accelerometer, samples.gyroscope, force_world
         )
+        if self._gait is None:
+            return hand
+        stance = self._gait.update(samples.t, samples.accelerometer, samples.gyroscope)
+        return np.logical_or(hand, stance)
+
+    def _is_stance(self, start: int, stop: int) -> bool:
+        """Is rest [start, stop) a foot's stance (the gait's, with no hand's rest in it)?"""
+        if self._gait is None:
+            return False
+        return not bool(np.any(self._detector.rest[start:stop]))
 
     def _offset(self, start: int, stop: int) -> Array:
         """World acceleration offset over samples [start, stop) of a rest."""
@@ -387,9 +428,25 @@ class StrapdownTracker(Tracker):
         until = self._t[rest_start] + 0.75 * self.settings.rest.window
         return max(rest_start + 1, int(np.searchsorted(self._t, until, side="right")))
 
+    def _trim_stance(self, start: int, stop: int) -> tuple[int, int]:
+        """A stance without ``gait_edge_margin`` s at each end (the foot landing, rolling
+        off), keeping at least its middle three samples (the smoother pins two or more)."""
+        margin = self.settings.gait_edge_margin
+        first = int(np.searchsorted(self._t, self._t[start] + margin))
+        last = int(np.searchsorted(self._t, self._t[stop - 1] - margin, side="right"))
+        if last - first >= 3:
+            return first, last
+        if stop - start <= 3:
+            return start, stop
+        middle = (start + stop) // 2
+        return middle - 1, middle + 2
+
     def _trim(self, start: int, stop: int) -> tuple[int, int]:
         """A rest without its edges (the hand leaving or arriving), at least one sample."""
-        margin = self.settings.edge_margin
+        s = self.settings
+        if self._is_stance(start, stop):
+            return self._trim_stance(start, stop)
+        margin = s.edge_margin
         if start > 0:
             start = min(stop - 1, int(np.searchsorted(self._t, self._t[start] + margin)))
         stop = max(
@@ -653,6 +710,8 @@ class StrapdownTracker(Tracker):
             return self._candidate_list
         xio = self.settings.rest_detector == "xio"
         final = self._xio_rest.final_before if xio else self._detector.final_before
+        if self._gait is not None:
+            final = min(final, self._gait.final_before)
         intervals = self._intervals.update(self._flags, self._t, final)
         if xio:
             # x-io style: every stationary period counts, but a blip is not one (a hand's
@@ -697,7 +756,7 @@ class StrapdownTracker(Tracker):
         start, _ = self._trim(*candidate)
         closed = candidate[1] < n
         lasted = self._t[candidate[1] - 1] - self._t[candidate[0]]
-        if lasted >= s.long_rest or not s.gates:
+        if lasted >= s.long_rest or not s.gates or self._is_stance(*candidate):
             return True
         # The flags of the last fraction of a second are not final when the recording ends.
         ending = self._t[n - 1] - self._t[candidate[1] - 1] <= s.rest.window
@@ -775,7 +834,11 @@ class StrapdownTracker(Tracker):
                 continue
             if not final and not self._end_window_ready(candidate):
                 break
-            if self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move:
+            stride = self._is_stance(*candidate) or self._is_stance(*last)
+            if (
+                not stride
+                and self._t[candidate[0]] - self._t[last[1] - 1] < self.settings.minimum_move
+            ):
                 # Too short to be a move (a twitch): the rest goes on, nothing moved.
                 if dry:
                     return None
@@ -1003,7 +1066,16 @@ class StrapdownTracker(Tracker):
         rest_start, rest_stop = last
         next_start, next_stop = rest
         trimmed_start = next_start
-        rest_stop, next_start = self._refine(rest_start, rest_stop, next_start, next_stop)
+        # A stance's boundaries stay: its still samples are few, and the swing's shake
+        # reaches into any smoothing of them.
+        stance_before = self._is_stance(rest_start, rest_stop)
+        stance_after = self._is_stance(next_start, next_stop)
+        refined_stop, refined_start = self._refine(rest_start, rest_stop, next_start, next_stop)
+        if not stance_before:
+            rest_stop = refined_stop
+        if not stance_after:
+            next_start = refined_start
+        stride = stance_before or stance_after
         # Only a rest that began later than found holds from its refined start.
         self._refined_start = next_start if next_start != trimmed_start else None
         begin = self._begin.get(hold_from, hold_from)
@@ -1020,10 +1092,15 @@ class StrapdownTracker(Tracker):
             [self._gyroscope[rest_start:rest_stop], self._gyroscope[next_start:e]]
         )
         bias = at_rest.mean(axis=0)
+        if stride:
+            # A stance's fraction of a second, the foot rolling, measures no bias: the running
+            # filter's estimate at the rest before.
+            bias = self._gyroscope_bias[rest_stop - 1]
         span = slice(a, e)
         held = self._orientation_final[begin]
         start_orientation = level(held, self._calibrated[a:rest_stop].mean(axis=0))
-        settings = replace(s.smoother, rounding_step=self._rounding_step(span))
+        smoother = s.gait_smoother if stride and s.gait_smoother is not None else s.smoother
+        settings = replace(smoother, rounding_step=self._rounding_step(span))
         move = smooth_move(
             self._t[span],
             self._gyroscope[span] - bias,
@@ -1046,6 +1123,7 @@ class StrapdownTracker(Tracker):
             move.position[local],
             move.velocity[local],
             move.displacement_covariance,
+            stride=stride,
         )
         end = self._position[next_start].copy()
         self._hold(next_start, self._t.shape[0], end)
@@ -1069,11 +1147,15 @@ class StrapdownTracker(Tracker):
         position: Array,
         velocity: Array,
         covariance: Array,
+        *,
+        stride: bool = False,
     ) -> tuple[Array, str | None]:
         """Write a solved move's samples [first, last] (``position`` relative to ``base``),
         bounded by what a hand can do (``core.bounds``) when the tracker has bounds; the
         displacement's covariance and why the move is unresolved (or None)."""
         bounds = self.settings.bounds
+        if bounds is not None and stride:
+            bounds = replace(bounds, fastest_hand=self.settings.gait_fastest)
         rows = slice(first, last + 1)
         self._solved_velocity = (first, velocity)  # as solved, before any bound
         if bounds is None:
@@ -1092,6 +1174,8 @@ class StrapdownTracker(Tracker):
         covariance = bounds.smoother_scale**2 * covariance + np.eye(3) * turn_variance(
             duration, tilt_turned, yaw_turned, bounds
         )
+        if stride:
+            covariance = covariance + self._stride_variance(rows, relative[-1])
         bound = bound_move(
             duration=duration,
             covariance=covariance,
@@ -1130,6 +1214,15 @@ class StrapdownTracker(Tracker):
         self._position[rows] = base + weight * travelled
         self._velocity[rows] = weight * reckoned
         return bound.covariance, bound.unresolved
+
+    def _stride_variance(self, rows: slice, displacement: Array) -> Array:
+        """The covariance (m², diagonal) a stride's smoother leaves out (see the settings)."""
+        s = self.settings
+        dt = float(np.median(np.diff(self._t[rows]))) if rows.stop - rows.start > 1 else 0.0
+        length = float(np.linalg.norm(displacement))
+        horizontal = (s.gait_sampling_error[0] * dt + s.gait_stride_error[0]) * length
+        vertical = (s.gait_sampling_error[1] * dt + s.gait_stride_error[1]) * length
+        return np.diag(np.square([horizontal, horizontal, vertical]))
 
     def _tail(self) -> int:
         """Poses after the last accepted rest: held while it lasts, then integrated.
