@@ -270,9 +270,11 @@ def test_live_corrected_path_equals_replay(client: TestClient) -> None:
     np.testing.assert_allclose(live, expected.trajectory.position, atol=1e-4)
     # The tape measure: one measurement per move, the same as replay's segments.
     measured = [m for m in messages if m["type"] == "measurement"]
-    assert [round(m["distance_m"], 4) for m in measured] == [
-        round(s["distance_m"], 4) for s in expected.segments
-    ]
+    # The wire rounds distances to 0.01 mm: compare within that, not by rounding both (a value
+    # on a rounding boundary, 0.30155 on the wire against 0.3015502, differs in the 4th place).
+    np.testing.assert_allclose(
+        [m["distance_m"] for m in measured], [s["distance_m"] for s in expected.segments], atol=1e-5
+    )
     assert all(m["distance_sigma_m"] is not None and m["distance_sigma_m"] > 0 for m in measured)
     assert abs(measured[0]["distance_m"] - 0.30) < 0.05
     result = stopped["result"]
