@@ -1,8 +1,9 @@
 /** The phone model turns about the point its pose is of (pose.point). */
-import { Group, Vector3 as ThreeVector3 } from "three";
+import { BoxGeometry, Group, Mesh, Vector3 as ThreeVector3 } from "three";
 import { describe, expect, it } from "vitest";
 import type { Quaternion, Vector3 } from "../src/protocol";
-import { BOTTOM_EDGE_MIDDLE, MODEL_SCALE, bodyOffset, placeBody } from "../src/viewer/phone-model";
+import { BOTTOM_EDGE_MIDDLE, MODEL_SCALE, bodyOffset, drawnBody, placeBody } from "../src/viewer/phone-model";
+import type { PhoneModel } from "../src/viewer/phone-model";
 import { applyPoseToModel } from "../src/viewer/scene-frame";
 
 const TOLERANCE = 1e-9;
@@ -54,5 +55,23 @@ describe("the phone model's pivot", () => {
     root.updateMatrixWorld(true);
     expect(world(body, [0, 0, 0]).distanceTo(new ThreeVector3(...P))).toBeLessThan(TOLERANCE);
     expect(bodyOffset(point)).toEqual([0, 0, 0]);
+  });
+});
+
+describe("drawnBody", () => {
+  it("reads the drawn shell's centre and scaled size back from the scene", () => {
+    const { root, body } = model("bottom_edge_middle");
+    const shell = new Mesh(new BoxGeometry(0.07, 0.14, 0.008));
+    body.add(shell);
+    const phone: PhoneModel = { root, body, shell, setTrackedPoint: () => undefined, dispose: () => undefined };
+    applyPoseToModel(root, HALF_TURN_ABOUT_Z, P);
+    const centre: Vector3 = [0, 0, 0];
+    const size: Vector3 = [0, 0, 0];
+    drawnBody(phone, centre, size);
+    // The geometry's vertices are float32: 1e-7 relative.
+    size.forEach((value, axis) => expect(value).toBeCloseTo(MODEL_SCALE * [0.07, 0.14, 0.008][axis]!, 6));
+    // Turned half about z, the body's centre lies half a drawn height along −y from p.
+    const expected = [P[0], P[1] - size[1] / 2, P[2]];
+    centre.forEach((value, axis) => expect(value).toBeCloseTo(expected[axis]!, 6));
   });
 });

@@ -14,6 +14,7 @@ import type { Quaternion, Vector3 } from "../protocol";
 import { readingLine } from "../readings";
 import { PoseInterpolator } from "../viewer/interpolation";
 import { PathTrack } from "../viewer/path-track";
+import { drawnBody } from "../viewer/phone-model";
 import { TimePlots } from "../viewer/plots";
 import { paletteColour, SceneView, type CameraMode } from "../viewer/scene-view";
 import { withAccess } from "../viewer/access";
@@ -70,6 +71,8 @@ let rawSamples: RawSample[] | null = null;
 const compared = new Map<string, Run>();
 const modelQuaternion: Quaternion = [1, 0, 0, 0];
 const modelPosition: Vector3 = [0, 0, 0];
+const modelBodyCentre: Vector3 = [0, 0, 0];
+const modelSize: Vector3 = [0, 0, 0];
 
 const view = new SceneView(element<HTMLDivElement>("replay-scene"));
 view.setMode("orbit");
@@ -115,8 +118,21 @@ Object.defineProperty(window, "__phonepose", {
     get modelQuaternion(): Quaternion {
       return [...modelQuaternion];
     },
+    /** m: the pose's p, the point the model turns about. */
     get modelPosition(): Vector3 {
       return [...modelPosition];
+    },
+    /** What the run's p is of (run.point), as the model is drawn; null before a run is shown. */
+    get trackedPoint() {
+      return current === null ? null : (body.trackedPoint ?? "accelerometer");
+    },
+    /** Read back from the drawn mesh, scene units: the centre of the phone's body. */
+    get modelBodyCentre(): Vector3 {
+      return [...modelBodyCentre];
+    },
+    /** Read back from the drawn mesh, scene units: the body's width, height, thickness. */
+    get modelSize(): Vector3 {
+      return [...modelSize];
     },
     get pathLength() {
       return track.length;
@@ -194,6 +210,7 @@ function figure(list: HTMLElement, run: Run): void {
   const f = run.figures;
   const [x, y, z] = f.endpoint_m;
   metaRow(list, "Tracker", `${run.tracker} (${run.tracker_version})`);
+  metaRow(list, "Positions of", pointText(run));
   metaRow(list, "Endpoint", `x ${x.toFixed(3)}  y ${y.toFixed(3)}  z ${z.toFixed(3)} m`);
   metaRow(list, "Distance travelled", `${f.path_length_m.toFixed(3)} m`);
   // An unresolved move gives its sentence instead of a number (a "; " keeps the sentences apart).
@@ -203,6 +220,13 @@ function figure(list: HTMLElement, run: Run): void {
   metaRow(list, "Moves (between rests)", moves.join("; ") || "–");
   metaRow(list, "Error vs truth", f.endpoint_error_m === null ? "– (no truth)" : `${(f.endpoint_error_m * 100).toFixed(1)} cm`);
   if (f.per_axis_error_pct) metaRow(list, "Per-axis error", f.per_axis_error_pct.map((v) => `${v.toFixed(1)} %`).join(", "));
+}
+
+/** What the run's positions are of; the replay's model turns about that point. */
+function pointText(run: Run): string {
+  return run.point === "bottom_edge_middle"
+    ? "the middle of the phone's bottom edge (lever-arm fit): the model turns about it"
+    : "the accelerometer (no lever-arm fit): the model is centred on it";
 }
 
 function showRun(run: Run): void {
@@ -294,6 +318,7 @@ function frame(now: number): void {
     modelPosition[0] = root.position.x;
     modelPosition[1] = root.position.y;
     modelPosition[2] = root.position.z;
+    drawnBody(body.model, modelBodyCentre, modelSize);
     focus.copy(root.position);
   }
   body.updatePath(current === null ? null : track);

@@ -13,6 +13,7 @@ import { Vector3 as ThreeVector3 } from "three";
 import type { PhoneInfo, Quaternion, TrackedPoint, Vector3 } from "../protocol";
 import { ViewerConnection, ViewerStore, type ViewerConnectionState } from "./connection";
 import { TimePlots } from "./plots";
+import { drawnBody } from "./phone-model";
 import { paletteColour, SceneView, type CameraMode, type PhoneBody } from "./scene-view";
 import { wireQuaternion, yawPitchRoll } from "./scene-frame";
 import { readingLine, sentence } from "../readings";
@@ -44,6 +45,8 @@ export interface ViewerPageState {
   readonly trackedPoint: TrackedPoint | null;
   /** Read back from the drawn mesh, scene units: the centre of the phone's body. */
   readonly modelBodyCentre: Vector3;
+  /** Read back from the drawn mesh, scene units: the body's width, height, thickness (device x, y, z). */
+  readonly modelSize: Vector3;
   /** s, phone time the chosen phone's model is drawn at (interpolated). */
   readonly displayTime: number | null;
   /** m, path length of the chosen phone's drawn path. */
@@ -112,7 +115,7 @@ let displayTime: number | null = null;
 const modelQuaternion: Quaternion = [1, 0, 0, 0];
 const modelPosition: Vector3 = [0, 0, 0];
 const modelBodyCentre: Vector3 = [0, 0, 0];
-const bodyCentre = new ThreeVector3();
+const modelSize: Vector3 = [0, 0, 0];
 const focus = new ThreeVector3();
 
 const state: ViewerPageState = Object.freeze({
@@ -156,6 +159,9 @@ const state: ViewerPageState = Object.freeze({
   },
   get modelBodyCentre(): Vector3 {
     return [...modelBodyCentre];
+  },
+  get modelSize(): Vector3 {
+    return [...modelSize];
   },
   get displayTime() {
     return displayTime;
@@ -234,10 +240,7 @@ function frame(now: number): void {
     modelPosition[0] = root.position.x;
     modelPosition[1] = root.position.y;
     modelPosition[2] = root.position.z;
-    chosen.model.body.getWorldPosition(bodyCentre);
-    modelBodyCentre[0] = bodyCentre.x;
-    modelBodyCentre[1] = bodyCentre.y;
-    modelBodyCentre[2] = bodyCentre.z;
+    drawnBody(chosen.model, modelBodyCentre, modelSize);
   }
   view.render(chosen === null ? null : focus);
   framesRendered += 1;

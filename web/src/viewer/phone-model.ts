@@ -16,6 +16,7 @@
 
 import {
   AxesHelper,
+  Box3,
   BoxGeometry,
   CanvasTexture,
   CylinderGeometry,
@@ -24,6 +25,7 @@ import {
   MeshStandardMaterial,
   PlaneGeometry,
   SRGBColorSpace,
+  Vector3 as ThreeVector3,
 } from "three";
 import type { Object3D } from "three";
 import type { TrackedPoint, Vector3 } from "../protocol";
@@ -42,6 +44,8 @@ export interface PhoneModel {
   root: Group;
   /** The body's parts, origin at the body's centre, real size × MODEL_SCALE; a child of root. */
   body: Group;
+  /** The body's box (the phone's shell), a child of body. */
+  shell: Mesh;
   /** The point the root's origin (pose.p) is of; the body is placed about it. */
   setTrackedPoint(point: TrackedPoint | undefined): void;
   dispose(): void;
@@ -63,6 +67,32 @@ export function placeBody(body: Object3D, point: TrackedPoint | undefined): void
 
 /** The bottom edge's middle in the body group's own frame (m, device frame, before scaling). */
 export const BOTTOM_EDGE_MIDDLE: Readonly<Vector3> = [0, -PHONE_HEIGHT / 2, 0];
+
+const scratchBox = new Box3();
+const scratchSize = new ThreeVector3();
+const scratchScale = new ThreeVector3();
+const scratchCentre = new ThreeVector3();
+
+/**
+ * Read back from the drawn meshes, scene units (start-frame m, the model MODEL_SCALE times
+ * larger): the centre of the phone's body in the scene, and the body's size along device x
+ * (width), y (height) and z (thickness). Writes into `centre` and `size`. What tests compare the
+ * pose with: the root's origin (pose.p) and these say where the body was drawn about it.
+ */
+export function drawnBody(model: PhoneModel, centre: Vector3, size: Vector3): void {
+  const geometry = model.shell.geometry;
+  if (geometry.boundingBox === null) geometry.computeBoundingBox();
+  scratchBox.copy(geometry.boundingBox ?? scratchBox.makeEmpty());
+  scratchBox.getSize(scratchSize).multiply(model.shell.getWorldScale(scratchScale));
+  scratchBox.getCenter(scratchCentre);
+  model.shell.localToWorld(scratchCentre); // updates the parents' world matrices first
+  centre[0] = scratchCentre.x;
+  centre[1] = scratchCentre.y;
+  centre[2] = scratchCentre.z;
+  size[0] = scratchSize.x;
+  size[1] = scratchSize.y;
+  size[2] = scratchSize.z;
+}
 
 /** A canvas with the screen's picture: gradient, an arrow to the top edge, "TOP". */
 function screenTexture(): CanvasTexture {
@@ -107,7 +137,9 @@ export function createPhoneModel(body: number = 0x263238): PhoneModel {
 
   const bodyGeometry = new BoxGeometry(PHONE_WIDTH, PHONE_HEIGHT, PHONE_THICKNESS);
   const bodyMaterial = new MeshStandardMaterial({ color: body, roughness: 0.5, metalness: 0.3 });
-  parts.add(new Mesh(bodyGeometry, bodyMaterial));
+  const shell = new Mesh(bodyGeometry, bodyMaterial);
+  shell.name = "shell";
+  parts.add(shell);
 
   // Screen: a plane just above the +z face (PlaneGeometry faces +z, v = 1 toward +y).
   const texture = screenTexture();
@@ -158,6 +190,7 @@ export function createPhoneModel(body: number = 0x263238): PhoneModel {
   return {
     root,
     body: parts,
+    shell,
     setTrackedPoint(point) {
       placeBody(parts, point);
     },
