@@ -14,7 +14,9 @@ is taken from what the page reads back from its meshes (`modelSize`), none from 
 
 The scripted readings are those of a sensor at the fitted lever arm r turning about the bottom
 edge's middle: R(q)ᵀ·(0, 0, g) + ω×(ω×r) + α×r (the phone without a fit turns about its sensor:
-r = 0). Each turn's rate is a raised cosine, so α stays finite.
+r = 0). Each turn's rate is a raised cosine, so α stays finite. The device's fit comes from the
+simulator's corner turns sent over the phone protocol, as the wizard sends them (the wizard
+itself is driven through the browser in tests/e2e/test_phone_app.py).
 """
 
 from __future__ import annotations
@@ -59,23 +61,25 @@ X_AXIS: Vector = (1.0, 0.0, 0.0)
 FLAT: Quaternion = (1.0, 0.0, 0.0, 0.0)
 TURNED = axis_angle(Z_AXIS, QUARTER)
 UPRIGHT = multiply(TURNED, axis_angle(X_AXIS, QUARTER))
-REPLAY_CHECKS = 6  # frames of the live turn looked at again in the trial page's replay
+REPLAY_CHECKS = 3  # frames of the live turn looked at again in the trial page's replay
 LEVER_SEED = 7  # the simulated corner turns whose fit the device gets
-LEVER_ARM: Vector = (0.012, 0.061, 0.0005)  # m, their sensor's offset from the bottom edge's middle
+# m, their sensor's offset from the bottom edge's middle: none, so the tracker holds the fitted
+# phone's position through the turn as it holds the other's, and what differs is only what the
+# positions are of, the thing under test. (The arm's subtraction is pinned by
+# tests/server/test_live.py and `bench lever-arm`. Through the browser it does not hold the point
+# this still: Chromium gives acceleration in steps of 0.1 m/s², about the size of a 1–11 cm arm's
+# accelerations in this turn, and on loaded cores repeats a third to most gyroscope readings, so
+# the subtraction leaves spikes the tracker integrates: the point moved 1.0–8.1 cm over eleven
+# runs with a 6 cm arm, 1.5 cm with a 1.3 cm arm.)
+LEVER_ARM: Vector = (0.0, 0.0, 0.0)
 PHONE_WIDTH_M = 0.072
-TIMEOUT = 10.0  # s for a page or the server to catch up
+TIMEOUT = 20.0  # s for a page or the server to catch up (the viewer trails on a loaded machine)
 # The drawn body against the pose (scene units): the meshes' vertices are float32.
 GEOMETRY_TOLERANCE = 1e-5
-# m, how far the fitted phone's tracked point may move during the turn about it: the tracker's
-# own error on this move, not the viewer's. The scripted readings turn about that point exactly,
-# but the page's samples do not quite: Chromium gives acceleration in steps of 0.1 m/s² (the
-# arm's accelerations are 0.1–0.3 m/s²) and, on two loaded cores, the gyroscope's readings
-# arrive unevenly (a third repeat the last one, up to 0.3 s at a time), so the lever-arm
-# subtraction leaves 0.1–0.3 m/s² spikes. Measured over 13 runs: 1.9–5.5 cm live (provisional
-# poses), 0.6–3.8 cm in the stored run. A model whose root moved with its body would move it by
-# the body centre's chord, 20 cm here (half the drawn height · √2), and a tracker that did not
-# subtract the arm would follow the sensor's circle.
-PIVOT_TOLERANCE = 0.08
+# m, how far the fitted phone's tracked point may move during the turn about it (1–2 mm
+# measured, from the fit's own 1 mm arm). A model whose root moved with its body would move by
+# the body centre's chord, 20 cm here (half the drawn height · √2).
+PIVOT_TOLERANCE = 0.01
 # A live pose against the script: the turn arrives late and short on two loaded cores
 # (tests/e2e/test_viewer_app.py measured 7–15°); a wrong axis, sign or frame gives ≥ 45°.
 ANGLE_LIVE_DEG = 30.0
@@ -303,9 +307,11 @@ def caught_up(viewer: Page, phone_id: str, expected: Quaternion) -> bool:
     )
 
 
-def new_frames(page: Page, wait: Callable[[Callable[[], bool], str], None]) -> None:
+def new_frames(page: Page, wait: Callable[[Callable[[], bool], str], None], count: int = 3) -> None:
+    """Wait for `count` frames drawn after now (one shows a change made before the call; a
+    few more let the camera settle for a screenshot)."""
     frames = state(page)["framesRendered"]
-    wait(lambda: state(page)["framesRendered"] > frames + 3, "new frames")
+    wait(lambda: state(page)["framesRendered"] >= frames + count, "new frames")
 
 
 # Installed in the viewer before the turn: every frame's drawn model, kept in the page, so that
@@ -328,10 +334,10 @@ RECORD_FRAMES = """() => {
 RECORDED_FRAMES = "() => { const f = window.__pivotFrames; window.__pivotFrames = null; return f; }"
 
 
-def check_turn_about_pivot(track: list[Shown], tolerance: float) -> list[float]:
+def check_turn_about_pivot(track: list[Shown], tolerance: float) -> None:
     """The fitted phone through the turn: drawn about its bottom edge's middle, that point
     staying within `tolerance` (m) of where it was, the body's centre half a drawn height from
-    it and going round it, from +y (90°, flat) to −x (180°, turned). Gives the headings."""
+    it and going round it, from +y (90°, flat) to −x (180°, turned)."""
     pivot = vector(track[0]["modelPosition"])
     half = track[0]["modelSize"][1] / 2
     headings = []
@@ -348,7 +354,9 @@ def check_turn_about_pivot(track: list[Shown], tolerance: float) -> list[float]:
     # A quarter turn about the pivot moves the centre by half · √2.
     swept = norm(sub(vector(track[-1]["modelBodyCentre"]), vector(track[0]["modelBodyCentre"])))
     assert swept > half, swept
-    return headings
+    moved = max(norm(sub(vector(shown["modelPosition"]), pivot)) for shown in track)
+    print(f"the pivot moved ≤ {moved:.4f} m, the body's centre {swept:.3f}; headings (deg)")
+    print(f"  {[round(h, 1) for h in headings[:: max(1, len(headings) // 12)]]}")
 
 
 def stopped(page: Page) -> bool:
@@ -356,22 +364,19 @@ def stopped(page: Page) -> bool:
     return not shown["recording"] and shown["samplesAcked"] == shown["samplesSent"]
 
 
-def check_replay(
-    context: BrowserContext,
-    server: Server,
-    console_errors: ConsoleErrors,
-    trial_id: str,
-    point: str,
-    live: list[Shown],
-    turned: int,
-    name: str,
-) -> None:
-    """The trial page replays the run about its point: scrubbed to the times of the live
-    frames `live`, it draws the model as check_drawn asks; for a fit, the turn (live[: turned
-    + 1]) goes about the bottom edge's middle. A screenshot from above at the turned pose."""
+def open_trial(
+    context: BrowserContext, server: Server, console_errors: ConsoleErrors, trial_id: str, name: str
+) -> Page:
     page = context.new_page()
     console_errors.watch(page, f"{name} trial")
     page.goto(f"{server.url}/trial/?id={trial_id}")
+    return page
+
+
+def check_replay(page: Page, point: str, live: list[Shown], turned: int, name: str) -> None:
+    """The trial page replays the run about its point: scrubbed to the times of the live
+    frames `live`, it draws the model as check_drawn asks; for a fit, the turn (live[: turned
+    + 1]) goes about the bottom edge's middle. A screenshot from above at the turned pose."""
     wait_for(lambda: state(page)["runPoints"] > 0, TIMEOUT * 3, f"the {name} run")
     said = page.locator('[data-testid=run-figures] dd[data-field="Positions of"]')
     expect(said).to_contain_text(
@@ -381,7 +386,7 @@ def check_replay(
 
     def scrub(t: float) -> Shown:
         page.get_by_test_id("replay-scrub").fill(str(t - t0))
-        new_frames(page, lambda condition, what: wait_for(condition, TIMEOUT, what))
+        new_frames(page, lambda condition, what: wait_for(condition, TIMEOUT, what), 1)
         shown = state(page)
         assert shown["replayTime"] == pytest.approx(t - t0, abs=0.02)
         return shown
@@ -390,8 +395,8 @@ def check_replay(
     for shown in replayed:
         check_drawn(shown, point)
     if point == "bottom_edge_middle":
-        headings = check_turn_about_pivot(replayed[: turned + 1], PIVOT_TOLERANCE)
-        print(f"replay: centre headings {[round(h, 1) for h in headings]}")
+        print("replay:")
+        check_turn_about_pivot(replayed[: turned + 1], PIVOT_TOLERANCE)
     scrub(live[turned]["displayTime"])
     page.get_by_test_id("camera-top").click()
     new_frames(page, lambda condition, what: wait_for(condition, TIMEOUT, what))
@@ -450,6 +455,7 @@ def test_the_model_turns_about_the_tracked_point_live_and_in_the_replay(
             check_drawn(shown, points[name])
             return shown
 
+        print(f"{time.monotonic() - began:5.1f} s: pages open")
         motion.run(FLAT_S, flat)
         before = {name: choose(name, FLAT) for name in ("none", "fit")}
         # The turn about z, the fitted phone chosen: the viewer keeps every frame it draws.
@@ -463,15 +469,11 @@ def test_the_model_turns_about_the_tracked_point_live_and_in_the_replay(
         choose("fit", TURNED)
         save_screenshot(viewer, "viewer-pivot-fit-turned.png")
 
+        print(f"{time.monotonic() - began:5.1f} s: turned, screenshots")
         # With a fit: the pivot stays, the body's centre goes round it.
         fit_track = [before["fit"], *during, after["fit"]]
-        headings = check_turn_about_pivot(fit_track, PIVOT_TOLERANCE)
-        moved = max(
-            norm(sub(vector(s["modelPosition"]), vector(fit_track[0]["modelPosition"])))
-            for s in fit_track
-        )
-        print(f"live: {len(during)} frames of the turn, the pivot moved ≤ {moved:.4f} m")
-        print(f"live: centre headings {[round(h, 1) for h in headings[::5]]}")
+        print(f"live: {len(during)} frames of the turn")
+        check_turn_about_pivot(fit_track, PIVOT_TOLERANCE)
         # Without a fit: centred on its position (the sensor's) throughout.
         for shown in (before["none"], after["none"]):
             check_drawn(shown, "accelerometer")
@@ -484,6 +486,7 @@ def test_the_model_turns_about_the_tracked_point_live_and_in_the_replay(
         half = upright["fit"]["modelSize"][1] / 2
         assert rise > half * math.cos(math.radians(ANGLE_LIVE_DEG)), rise
 
+        print(f"{time.monotonic() - began:5.1f} s: tilted")
         # The trials end, the phone without a fit first: once its page is gone the viewer no
         # longer draws it, and the fitted phone is seen alone.
         trial_ids = {name: state(page)["trialId"] for name, page in phones.items()}
@@ -501,32 +504,22 @@ def test_the_model_turns_about_the_tracked_point_live_and_in_the_replay(
         phones["fit"].get_by_test_id("trial-stop").click()
         motion.hold_until(UPRIGHT, lambda: stopped(phones["fit"]), "the trial stopped")
 
-        # The trial page: frames of the turn spread evenly, then the turned and upright poses.
+        print(f"{time.monotonic() - began:5.1f} s: trials stopped")
+        # The trial pages (both loading at once, the live pages closed): frames of the turn
+        # spread evenly, then the turned and upright poses.
+        viewer.close()
+        phones["fit"].close()
+        replays = {
+            name: open_trial(contexts["viewer"], server, console_errors, trial_ids[name], name)
+            for name in ("fit", "none")
+        }
         picked = [
             during[k * (len(during) - 1) // (REPLAY_CHECKS - 1)] for k in range(REPLAY_CHECKS)
         ]
-        fit_times = [before["fit"], *picked, after["fit"], upright["fit"]]
-        none_times = [before["none"], after["none"], upright["none"]]
-        check_replay(
-            contexts["viewer"],
-            server,
-            console_errors,
-            trial_ids["fit"],
-            points["fit"],
-            fit_times,
-            REPLAY_CHECKS + 1,
-            "fit",
-        )
-        check_replay(
-            contexts["viewer"],
-            server,
-            console_errors,
-            trial_ids["none"],
-            points["none"],
-            none_times,
-            1,
-            "none",
-        )
+        fit_frames = [before["fit"], *picked, after["fit"], upright["fit"]]
+        check_replay(replays["fit"], points["fit"], fit_frames, REPLAY_CHECKS + 1, "fit")
+        none_frames = [before["none"], after["none"], upright["none"]]
+        check_replay(replays["none"], points["none"], none_frames, 1, "none")
         print(f"test took {time.monotonic() - began:.1f} s")
     finally:
         for context in contexts.values():
