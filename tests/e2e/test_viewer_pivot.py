@@ -464,7 +464,7 @@ def test_the_model_turns_about_the_tracked_point_live_and_in_the_replay(
         motion.hold_until(TURNED, lambda: caught_up(viewer, ids["fit"], TURNED), "fit turned")
         during: list[Shown] = viewer.evaluate(RECORDED_FRAMES)
         assert len(during) > 10 and all(f["selected"] == ids["fit"] for f in during)
-        after = {name: choose(name, TURNED) for name in ("none", "fit")}
+        after = {name: choose(name, TURNED) for name in ("fit", "none")}
         save_screenshot(viewer, "viewer-pivot-accelerometer-turned.png")  # both: none chosen
         choose("fit", TURNED)
         save_screenshot(viewer, "viewer-pivot-fit-turned.png")
