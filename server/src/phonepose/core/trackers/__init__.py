@@ -78,7 +78,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
-            version="eskf-8",
+            version="eskf-9",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
@@ -88,7 +88,9 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             # Hand-held rests of half a second keep a window: 0.08 s trimmed at each end, not
             # the generic 0.15 (seeds 0–99: semicircle p90 17.1 → 11.8 cm, 1 m p90 5.9 → 4.6 cm).
             edge_margin=0.08,
-            split_speed=0.05,
+            # A refused short rest the smoothed move crosses slower than this is a rest (seeds
+            # 0–99: 0.05 lost two of the dropped family's pauses and an L-shape's; 0.1 none).
+            split_speed=0.1,
             offline_tilt=True,
             gait=GaitSettings(),
             gait_edge_margin=0.1,
