@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from phonepose.core.quaternion import Array
+from phonepose.core.rest import grown_flags
 
 GRAVITY = 9.81  # m/s², the norm a still accelerometer reads (to within its gain error)
 
@@ -206,8 +207,4 @@ class GaitDetector:
         return self.rest
 
     def _grow(self, size: int) -> None:
-        if size <= self._flags.shape[0]:
-            return
-        grown = np.zeros(max(size, 2 * self._flags.shape[0], 256), dtype=bool)
-        grown[: self._n] = self._flags[: self._n]
-        self._flags = grown
+        self._flags = grown_flags(self._flags, self._n, size)

@@ -199,11 +199,7 @@ class RestDetector:
         return self.rest
 
     def _grow(self, size: int) -> None:
-        if size <= self._flags.shape[0]:
-            return
-        grown = np.zeros(max(size, 2 * self._flags.shape[0], 256), dtype=bool)
-        grown[: self._n] = self._flags[: self._n]
-        self._flags = grown
+        self._flags = grown_flags(self._flags, self._n, size)
 
 
 # Above this many (window, sample) pairs the extrema come from a sparse table instead.
@@ -275,3 +271,12 @@ class RestIntervals:
                 self._upto = intervals[k - 1][1]
                 break
         return intervals
+
+
+def grown_flags(flags: NDArray[np.bool_], used: int, size: int) -> NDArray[np.bool_]:
+    """``flags`` with room for ``size`` (doubling, at least 256), its first ``used`` kept."""
+    if size <= flags.shape[0]:
+        return flags
+    grown = np.zeros(max(size, 2 * flags.shape[0], 256), dtype=bool)
+    grown[:used] = flags[:used]
+    return grown

@@ -66,6 +66,16 @@ ESKF_STRIDES = replace(
     accelerometer_bias_sigma=0.3,
 )
 
+# x-io Gait-Tracking's way, for a hand (``xio``) and a foot (``xio-foot``): Fusion AHRS, its
+# stationary rule, linear velocity de-drift, no two-sided attitude and no velocity gates.
+XIO: dict[str, object] = {
+    "orientation": "imufusion",
+    "correction": "linear",
+    "rest_detector": "xio",
+    "two_sided_attitude": False,
+    "gates": False,
+}
+
 # name → (description, factory); the default tracker comes first.
 _REGISTRY: dict[str, tuple[str, Factory]] = {
     "eskf": (
@@ -110,15 +120,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "x-io Gait-Tracking style: Fusion AHRS, smoothed |linear acceleration| under a hand-sized "
         "threshold (0.3 m/s², x-io's foot uses 3) held 0.5 s for stationary, linear velocity "
         "de-drift between stationary periods",
-        _strapdown(
-            "xio",
-            version="2",
-            orientation="imufusion",
-            correction="linear",
-            rest_detector="xio",
-            two_sided_attitude=False,
-            gates=False,
-        ),
+        _strapdown("xio", version="2", **XIO),
     ),
     "xio-foot": (
         "x-io Gait-Tracking's own method for a foot, to compare on walks: Fusion AHRS, "
@@ -127,11 +129,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         _strapdown(
             "xio-foot",
             version="1",
-            orientation="imufusion",
-            correction="linear",
-            rest_detector="xio",
-            two_sided_attitude=False,
-            gates=False,
+            **XIO,
             xio_threshold=3.0,
             xio_margin=0.1,
             xio_smoothing=0.0,
