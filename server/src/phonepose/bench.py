@@ -1365,9 +1365,12 @@ def human_report(result: AccuracyResult) -> str:
     for title, body in zip(sections[::2], sections[1::2], strict=True):
         parts += [title, body, ""] if body else [title]
     if result.families:
+        from phonepose.bench_families import COVERAGE_FACTOR
+
         parts += [
             "Families of motion (fresh seeds, rests 0.5–3 s, browser grade unless said) and "
-            "real recordings: the default beside standing still, the thesis and VQF",
+            "real recordings: the default beside standing still, the thesis and VQF "
+            f"(coverage over {COVERAGE_FACTOR}× the seeds: the default alone on the further ones)",
             text_table(result.families["headers"], result.families["rows"]),
             "",
         ]

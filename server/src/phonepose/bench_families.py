@@ -6,7 +6,9 @@ What it judges (issue "trustworthy on any motion"):
   still's, and the mean endpoint error at most standing still's plus ``ENDPOINT_SLACK_M``; the
   trials where the tracker is worse than standing still are counted too;
 - honest σ: of the moves measured, 60–75 % within 1σ and ≥ 90 % within 2σ; every σ finite and
-  positive;
+  positive. A share of ~115 moves (100 trials) has a standard error of 4 points, half the
+  band's width: coverage is judged on ``COVERAGE_FACTOR`` × as many trials of each family (the
+  default tracker alone on the further seeds), 2 points;
 - rests: no true rest of ``LOST_REST_S`` s or more without a rest flag of the tracker in it;
 - orientation: the live estimate's tilt RMS at most ``TILT_RATIO`` × VQF online's, the stored
   run's at most ``TILT_RATIO`` × offline VQF's (on the same samples).
@@ -55,6 +57,7 @@ TILT_RATIO = 1.1  # –, tilt RMS against VQF's
 COVERAGE_1SIGMA = bench.COVERAGE_TARGET_1SIGMA
 COVERAGE_2SIGMA = bench.COVERAGE_TARGET_2SIGMA
 WORKERS = bench.WORKERS
+COVERAGE_FACTOR = 4  # –, coverage is judged on this many times the seeds (default only)
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,7 @@ class Trial:
     rests: int  # true rests of LOST_REST_S or more
     rests_lost: int
     sigma_ok: bool  # every σ it reported is finite and positive
+    coverage_only: bool = False  # a further seed run for coverage: the moves' σ alone
 
 
 def _tilt(estimate: Array, truth: Array | None) -> float | None:
@@ -236,6 +240,49 @@ def family_job(family: str, seed: int) -> list[Trial]:
     return evaluate(families.simulate(member), family, seed)
 
 
+def coverage_job(family: str, seed: int) -> list[Trial]:
+    """The default tracker alone on one further seed: its moves' errors and σ."""
+    recording = families.simulate(families.draw(family, seed))
+    default = trackers.default_name()
+    result = replay(recording, default)
+    measured = [segment for segment in result.segments if "unresolved" not in segment]
+    truth_sf = bench.truth_in_start_frame(recording.truth)
+    errors, sigmas = _measured_only(recording, measured, result.trajectory.position, truth_sf)
+    return [
+        Trial(
+            source=family,
+            seed=seed,
+            tracker=default,
+            rms_m=None,
+            endpoint_m=None,
+            still_rms_m=None,
+            still_endpoint_m=None,
+            tilt_deg=None,
+            live_tilt_deg=None,
+            vqf_online_deg=None,
+            vqf_offline_deg=None,
+            errors=tuple(errors),
+            sigmas=tuple(sigmas),
+            unresolved=len(result.segments) - len(measured),
+            rests=0,
+            rests_lost=0,
+            sigma_ok=all(
+                segment.get("displacement_sigma_m") is not None
+                and all(math.isfinite(v) and v > 0 for v in segment["displacement_sigma_m"])
+                for segment in result.segments
+            ),
+            coverage_only=True,
+        )
+    ]
+
+
+def coverage_seeds(seeds: Sequence[int]) -> list[int]:
+    """The further seeds whose moves count for coverage alone: after the last of ``seeds``."""
+    if not seeds:
+        return []
+    return list(range(max(seeds) + 1, max(seeds) + 1 + (COVERAGE_FACTOR - 1) * len(seeds)))
+
+
 def recording_job(path_text: str, grade: str) -> list[Trial]:
     path = Path(path_text)
     recording = read_csv(path.read_bytes())
@@ -248,6 +295,7 @@ def run(
     seeds: Sequence[int], datasets: Path | None, family_names: Sequence[str] = families.FAMILIES
 ) -> list[Trial]:
     jobs: list[tuple[str, Any]] = [("family", (f, s)) for f in family_names for s in seeds]
+    jobs += [("coverage", (f, s)) for f in family_names for s in coverage_seeds(seeds)]
     if datasets is not None and datasets.is_dir():
         for path in sorted(datasets.glob("*.csv")):
             if bench._is_calibration_recording(path):
@@ -263,6 +311,8 @@ def run(
 
 def _job(job: tuple[str, Any]) -> list[Trial]:
     kind, arguments = job
+    if kind == "coverage":
+        return coverage_job(*arguments)
     return family_job(*arguments) if kind == "family" else recording_job(*arguments)
 
 
@@ -276,9 +326,12 @@ def _rms(values: Sequence[float]) -> float:
 
 
 def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
-    """Figures and verdicts of one (source, tracker) group."""
+    """Figures and verdicts of one (source, tracker) group: coverage over all its trials,
+    the rest over those not run for coverage alone."""
+    everything = trials
+    trials = [t for t in everything if not t.coverage_only]
     with_truth = [t for t in trials if t.rms_m is not None and t.still_rms_m is not None]
-    out: dict[str, Any] = {"trials": len(trials)}
+    out: dict[str, Any] = {"trials": len(trials), "coverage_trials": len(everything)}
     if with_truth:
         rms = _rms([t.rms_m for t in with_truth if t.rms_m is not None])
         still = _rms([t.still_rms_m for t in with_truth if t.still_rms_m is not None])
@@ -305,11 +358,11 @@ def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
             trials_worse_than_still=worse,
             position_pass=rms <= still + SWAY_TOLERANCE_M and end <= still_end + ENDPOINT_SLACK_M,
         )
-    errors = [e for t in trials for e in t.errors]
-    sigmas: list[float | None] = [s for t in trials for s in t.sigmas]
+    errors = [e for t in everything for e in t.errors]
+    sigmas: list[float | None] = [s for t in everything for s in t.sigmas]
     coverage = bench.sigma_coverage(errors, sigmas)
     out["moves_measured"] = coverage.moves
-    out["moves_unresolved"] = sum(t.unresolved for t in trials)
+    out["moves_unresolved"] = sum(t.unresolved for t in everything)
     out["within_1sigma"] = coverage.fraction_1sigma
     out["within_2sigma"] = coverage.fraction_2sigma
     if coverage.moves >= 10 and coverage.fraction_1sigma is not None:
@@ -318,7 +371,7 @@ def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
             low <= coverage.fraction_1sigma <= high
             and (coverage.fraction_2sigma or 0.0) >= COVERAGE_2SIGMA
         )
-    out["sigma_pass"] = all(t.sigma_ok for t in trials)
+    out["sigma_pass"] = all(t.sigma_ok for t in everything)
     out["rests"] = sum(t.rests for t in trials)
     out["rests_lost"] = sum(t.rests_lost for t in trials)
     tilts = [t for t in trials if t.tilt_deg is not None and t.vqf_offline_deg is not None]
@@ -360,7 +413,7 @@ def table(trials: Sequence[Trial]) -> tuple[list[str], list[list[str]]]:
         f"{default} RMS / end cm",
         "worse",
         "position",
-        "1σ / 2σ (moves, held)",
+        f"1σ / 2σ (moves, held; {COVERAGE_FACTOR}× seeds)",
         "coverage",
         "rests lost",
         "tilt live / VQF on °",
