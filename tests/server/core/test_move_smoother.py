@@ -3,6 +3,8 @@ its hand model buys on a hand-held move."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from phonepose import bench
@@ -12,10 +14,12 @@ from phonepose.core import trackers
 from phonepose.core.move_smoother import (
     SmootherSettings,
     chain,
+    gap_variance,
     integrated_walk_covariance,
     smooth_move,
     sway_covariance,
 )
+from phonepose.core.quaternion import Array
 from phonepose.core.rest import _rolling_max
 
 
@@ -116,3 +120,98 @@ def test_hand_held_30cm_moves_land_within_the_target() -> None:
         for case in bench.run_seed(seed, ["line_30cm"], combination)
     ]
     assert float(np.median(errors)) < 0.0115
+
+
+def _pushed(t: Array, sway: float) -> Array:
+    """Accelerometer (m/s², device = world) of a 0.3 m push over 2.5–4.0 s by a hand whose
+    position sways by ``sway`` m per axis (sinusoids of 0.3–0.8 Hz) all along."""
+    accelerometer = np.zeros((t.shape[0], 3))
+    accelerometer[:, 0] = 0.3 * sim.minimum_jerk(t, 2.5, 1.5)[2]
+    accelerometer[:, 2] = sim.STANDARD_GRAVITY
+    for axis, (frequency, phase) in enumerate([(0.37, 0.3), (0.61, 1.9), (0.79, 4.0)]):
+        omega = 2.0 * np.pi * frequency
+        accelerometer[:, axis] -= sway * np.sqrt(2.0) * omega**2 * np.sin(omega * t + phase)
+    return accelerometer
+
+
+SWAY_LEVELS = SmootherSettings(
+    rounding_step=0.0,
+    sway_scales=(0.7, 1.0, 1.4, 2.0, 2.8),
+    sway_log_prior=(0.0,) * 5,
+)
+
+
+def test_the_rests_choose_the_hands_sway() -> None:
+    """A hand that sways 0.5 mm and one that sways 4 mm: the rests tell them apart, and the
+    swaying hand's displacement is given the wider σ."""
+    t = np.arange(0.0, 6.0, 1 / 60)
+    start_window, end_start = int(np.searchsorted(t, 2.5)), int(np.searchsorted(t, 4.0))
+    moves = {
+        sway: smooth_move(
+            t,
+            np.zeros((t.shape[0], 3)),
+            _pushed(t, sway),
+            quat.IDENTITY,
+            start_window,
+            end_start,
+            SWAY_LEVELS,
+        )
+        for sway in (0.0005, 0.004)
+    }
+    steady, swaying = moves[0.0005], moves[0.004]
+    assert steady.sway_scale == 0.7
+    assert swaying.sway_scale >= 2.0
+    assert np.trace(swaying.displacement_covariance) > 2.0 * np.trace(
+        steady.displacement_covariance
+    )
+    np.testing.assert_allclose(steady.displacement, [0.3, 0.0, 0.0], atol=2e-3)
+    # One level only: that level, whatever the rests say.
+    fixed = smooth_move(
+        t,
+        np.zeros((t.shape[0], 3)),
+        _pushed(t, 0.004),
+        quat.IDENTITY,
+        start_window,
+        end_start,
+        SmootherSettings(rounding_step=0.0),
+    )
+    assert fixed.sway_scale == 1.0
+    assert np.trace(fixed.displacement_covariance) < np.trace(swaying.displacement_covariance)
+
+
+def test_a_gap_in_the_move_widens_its_sigma_and_leaves_its_estimate() -> None:
+    t = np.arange(0.0, 6.0, 1 / 60)
+    keep = (t < 3.0) | (t > 3.2)  # a dropped burst of 0.2 s in the move
+    t = t[keep]
+    start_window, end_start = int(np.searchsorted(t, 2.5)), int(np.searchsorted(t, 4.0))
+    first, last = start_window - 1, end_start
+    tau = t - t[0]
+    settings = SmootherSettings(rounding_step=0.0, gap_jerk=1.0)
+    # One gap of g s whose middle lies m s into a move of T s: j² g³ / 12 · (m (T − m) / T)².
+    after = int(np.searchsorted(t, 3.2))
+    g = float(t[after] - t[after - 1])
+    middle = 0.5 * float(t[after] + t[after - 1]) - float(t[first])
+    duration = float(t[last] - t[first])
+    expected = g**3 / 12.0 * (middle * (duration - middle) / duration) ** 2
+    assert abs(gap_variance(tau, first, last, settings) - expected) < 1e-12
+    assert gap_variance(tau, first, last, SmootherSettings(rounding_step=0.0)) == 0.0
+    uniform = np.arange(0.0, 6.0, 1 / 60)
+    assert gap_variance(uniform, first, last, settings) == 0.0
+    moves = [
+        smooth_move(
+            t,
+            np.zeros((t.shape[0], 3)),
+            _pushed(t, 0.001),
+            quat.IDENTITY,
+            start_window,
+            end_start,
+            replace(settings, gap_jerk=jerk),
+        )
+        for jerk in (0.0, 1.0)
+    ]
+    np.testing.assert_allclose(moves[1].displacement, moves[0].displacement, atol=1e-12)
+    np.testing.assert_allclose(
+        moves[1].displacement_covariance - moves[0].displacement_covariance,
+        expected * np.eye(3),
+        atol=1e-15,
+    )

@@ -61,8 +61,9 @@ class BoundSettings:
     # + (yaw_turn_error · θ_yaw · T)² per axis, θ the angle turned about horizontal and
     # vertical world axes (rad) over a move of T s. Fitted on seeds 0–99 of six families
     # (short rests, tremor, taps, rates, drops, fast) for 1σ 60–75 % and 2σ ≥ 90 % of every
-    # family and trajectory; without it the figure-8's moves were 3σ off.
-    smoother_scale: float = 0.9  # –
+    # family and trajectory; without it the figure-8's moves were 3σ off. The scale 0.87 (0.9
+    # before the smoother weighed the sway and the gaps): 1σ 62–74 % per family on seeds 0–99.
+    smoother_scale: float = 0.87  # –
     tilt_turn_error: float = 0.003  # m / (rad · s²)
     yaw_turn_error: float = 0.0025  # m / (rad · s)
     # With a fitted accelerometer calibration turning leaks this share of it: most of what
@@ -71,8 +72,9 @@ class BoundSettings:
     # with half).
     calibrated_turn_share: float = 0.5  # –
     # With a fitted calibration the smoother's own σ is that much nearer the errors (six-face
-    # fits on seeds 0–99 of the accuracy moves: 1σ 75.4 % at 0.9, 73.2 % at 0.85; 2σ 96 %).
-    calibrated_smoother_scale: float = 0.85  # –
+    # fits on seeds 0–99 of the accuracy moves, the sway and the gaps weighed as the smoother
+    # does: 1σ 71.1 %, 2σ 94.0 %).
+    calibrated_smoother_scale: float = 0.76  # –
     # A turn in place: a move that turned the phone by at least turn_minimum, whose velocity,
     # solved, never changed faster than turn_acceleration over turn_window s, and whose
     # displacement is within turn_farthest and a χ² of turn_chi_square (3 axes, 95 %) of none,

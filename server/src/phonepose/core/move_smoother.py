@@ -53,6 +53,7 @@ from phonepose.core.quaternion import Array
 GRAVITY = 9.80665  # m/s²
 UP = np.array([0.0, 0.0, 1.0])
 ROUNDING_STEP = 0.1  # m/s², the browser's accelerometer rounding (BROWSER.md)
+NEGLIGIBLE = 1e-3  # –, a sway level this much less probable than the best is not solved
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,10 @@ class SmootherSettings:
     sway_sigma: float = 0.0013  # m, per axis, the hand's sway about a rest's position
     sway_band: tuple[float, float] = (0.1, 1.0)  # Hz, where the sway's (flat) spectrum lies
     pin_spacing: float = 0.1  # s, between the positions pinned in a rest window
+    gap_jerk: float = 0.0  # m/s^2.5, white jerk density of a hand's move, across a gap
+    gap_factor: float = 2.0  # –, an interval this many times the median one is a gap
+    sway_scales: tuple[float, ...] = (1.0,)  # × sway_sigma: the levels the rests choose from
+    sway_log_prior: tuple[float, ...] = (0.0,)  # log prior weight of each level
     rounding_step: float = ROUNDING_STEP  # m/s², 0 for a recording that is not rounded
 
 
@@ -79,6 +84,14 @@ class SmoothedMove:
     position: Array  # (n, 3) m, corrected, relative to sample ``first``, world
     displacement: Array  # (3,) m, position[last] − position[first]: rest to rest
     displacement_covariance: Array  # (3, 3) m²
+    sway_scale: float  # × sway_sigma, the level the rests chose
+    sway_level: float  # × sway_sigma, the levels' RMS weighed by how probable each is
+    misfit: float  # yᵀ S⁻¹ y per degree of freedom: 1 when the rests are as the model expects
+
+
+# One sway level's conditioning: sway and latent covariances at the pins, M⁻¹, M⁻¹h, the
+# Woodbury core, and the rests' log-likelihood.
+_Level = tuple[Array, Array, Array, Array, Array, float]
 
 
 def chain(q0: Array, steps: Array) -> Array:
@@ -117,6 +130,23 @@ def sway_covariance(lag: Array, sigma: float, band: tuple[float, float]) -> Arra
         2.0 * np.pi * (high - low) * safe
     )
     return np.asarray(sigma**2 * np.where(x > 0.0, ratio, 1.0))
+
+
+def gap_variance(tau: Array, first: int, last: int, settings: SmootherSettings) -> float:
+    """Variance per axis (m²) the gaps in the move (dropped bursts) add to its displacement.
+
+    Across a gap the integration takes the acceleration as linear and the hand's is not: a
+    velocity step of variance gap_jerk² · g³ / 12 (white jerk, bridged over g s). With the
+    velocity pinned at both rests, a step at t within a move of T s shifts the displacement
+    by up to step · t (T − t) / T: that is what is added, without moving the estimate."""
+    steps = np.diff(tau[first : last + 1])
+    if settings.gap_jerk <= 0.0 or steps.size == 0:
+        return 0.0
+    wide = np.flatnonzero(steps > settings.gap_factor * float(np.median(steps)))
+    duration = float(tau[last] - tau[first])
+    middle = 0.5 * (tau[first + wide] + tau[first + wide + 1]) - tau[first]
+    lever = middle * (duration - middle) / duration
+    return float(np.sum(settings.gap_jerk**2 * steps[wide] ** 3 / 12.0 * lever**2))
 
 
 def _pins(tau: Array, start: int, stop: int, spacing: float) -> Array:
@@ -196,36 +226,111 @@ def smooth_move(
     contrasts[k_s - 1 :, k_s:] = _contrasts(k_e)
     tp = tau[pins]
     xx = integrated_walk_covariance(tp, tp)
+    walk = q_walk * xx
     window = np.concatenate([np.zeros(k_s, dtype=bool), np.ones(k_e, dtype=bool)])
     same = window[:, None] == window[None, :]
-    sway = np.where(same, sway_covariance(tp[:, None] - tp[None, :], s.sway_sigma, s.sway_band), 0)
-    latent = q_walk * xx + sway  # (K, K) covariance of X + S at the pins, per axis
     m = contrasts.shape[0]
     h = np.einsum("fk,kip->fip", contrasts, p_basis[pins]).reshape(3 * m, -1)
     y = (contrasts @ position[pins]).reshape(-1)
-    # The innovation covariance h P hᵀ + M ⊗ I₃ (M: the contrasts' walk and sway, the same for
-    # each axis) is solved through M⁻¹ and a p × p system (Woodbury), not as one 3m × 3m.
-    m_inverse = np.linalg.inv(contrasts @ latent @ contrasts.T) if m else np.zeros((0, 0))
+    lag = tp[:, None] - tp[None, :]
+    unit_sway = np.where(same, sway_covariance(lag, 1.0, s.sway_band), 0.0)
 
-    def noise_solve(b: Array) -> Array:
-        shaped = b.reshape(m, 3, -1)
-        return np.asarray(np.einsum("fg,gir->fir", m_inverse, shaped).reshape(b.shape))
+    def condition(sway_sigma: float) -> _Level:
+        """What conditioning on the rests needs for a sway of ``sway_sigma``, and the rests'
+        log-likelihood under it (less a constant)."""
+        sway = sway_sigma**2 * unit_sway
+        latent = walk + sway  # (K, K) covariance of X + S at the pins, per axis
+        # The innovation covariance h P hᵀ + M ⊗ I₃ (M: the contrasts' walk and sway, the
+        # same for each axis) is solved through M⁻¹ and a p × p system (Woodbury).
+        noise = contrasts @ latent @ contrasts.T
+        m_inverse = np.linalg.inv(noise) if m else np.zeros((0, 0))
+        scaled = np.einsum("fg,gir->fir", m_inverse, h.reshape(m, 3, -1)).reshape(h.shape)
+        core = np.diag(1.0 / prior) + h.T @ scaled
+        if not m:
+            return sway, latent, m_inverse, scaled, core, 0.0
+        scaled_y = np.einsum("fg,gi->fi", m_inverse, y.reshape(m, 3)).reshape(-1)
+        quadratic = y @ scaled_y - (scaled.T @ y) @ np.linalg.solve(core, scaled.T @ y)
+        log_det = (
+            3.0 * np.linalg.slogdet(noise)[1]
+            + np.linalg.slogdet(core)[1]
+            + float(np.sum(np.log(prior)))
+        )
+        return sway, latent, m_inverse, scaled, core, -0.5 * float(quadratic + log_det)
 
-    scaled = noise_solve(h)  # (3m, p)
-    core = np.diag(1.0 / prior) + h.T @ scaled
+    mean_weights = np.concatenate([np.full(k_s, -1.0 / k_s), np.full(k_e, 1.0 / k_e)])
+    edge = np.zeros(k_s + k_e)
+    edge[k_s - 1], edge[k_s] = 1.0, -1.0  # pins[k_s − 1] = first, pins[k_s] = last
+    delta_c = np.einsum("k,kip->ip", mean_weights, p_basis[pins])  # (3, p)
+    cross_theta = (delta_c * prior) @ h.T  # (3, 3m)
 
-    def solve(b: Array) -> Array:
-        """(h P hᵀ + M ⊗ I₃)⁻¹ b for b of 3m rows."""
-        return noise_solve(b) - scaled @ np.linalg.solve(core, scaled.T @ b)
+    def posterior(level: _Level) -> tuple[Array, Array, Array, Array, float]:
+        """Given the rests, under one sway level: the parameters' mean, the weights carried
+        back onto the pins, the displacement, its covariance and the misfit."""
+        sway, latent, m_inverse, scaled, core, _ = level
 
-    weights = solve(y[:, None])[:, 0]
-    theta = prior * (h.T @ weights)  # posterior mean of the parameters
-    w = weights.reshape(m, 3)
+        def noise_solve(b: Array) -> Array:
+            shaped = b.reshape(m, 3, -1)
+            return np.asarray(np.einsum("fg,gir->fir", m_inverse, shaped).reshape(b.shape))
 
-    # Posterior means of W and X at every sample, of the sway at the pins. With c_k the
-    # weights carried back onto the pins, Ŵ(τ) = q Σ_k c_k Cov(W(τ), X(t_k)), whose rate
-    # q Σ_k c_k (t_k − τ)₊ is linear between samples: integrated like the velocity, in O(n).
-    toward = (w.T @ contrasts).T  # (K, 3)
+        def solve(b: Array) -> Array:
+            """(h P hᵀ + M ⊗ I₃)⁻¹ b for b of 3m rows."""
+            return noise_solve(b) - scaled @ np.linalg.solve(core, scaled.T @ b)
+
+        weights = solve(y[:, None])[:, 0]
+        theta = prior * (h.T @ weights)  # posterior mean of the parameters
+        toward = (weights.reshape(m, 3).T @ contrasts).T  # (K, 3)
+        # The rests' positions: the pins corrected, less the sway estimated there (X̂ + Ŝ at
+        # the pins is Cov(X + S) · toward).
+        rests = position[pins] - p_basis[pins] @ theta - latent @ toward
+        displacement = rests[k_s:].mean(axis=0) - rests[:k_s].mean(axis=0)
+        # Covariance of (displacement − the true one between the two edge samples). The
+        # estimate is Lᵀy with L the weights of g = mean_end(X + S + p-error) − mean_start(…);
+        # the edge displacement's error is g less the sway's deviation at the two edges.
+        cross_g = cross_theta + np.kron(mean_weights @ latent @ contrasts.T, np.eye(3))
+        truth_weights = mean_weights @ latent + edge @ sway  # latent cross with g + edge sway
+        cross_truth = cross_theta + np.kron(truth_weights @ contrasts.T, np.eye(3))
+        variance_truth = float(
+            mean_weights @ latent @ mean_weights
+            + 2.0 * edge @ sway @ mean_weights
+            + edge @ sway @ edge
+        )
+        gain_g = solve(cross_g.T)  # (3m, 3)
+        covariance = (
+            (delta_c * prior) @ delta_c.T
+            + variance_truth * np.eye(3)
+            - cross_truth @ gain_g
+            - gain_g.T @ cross_truth.T
+            + cross_g @ gain_g
+        )
+        covariance = 0.5 * (covariance + covariance.T)
+        return theta, toward, displacement, covariance, float(y @ weights) / max(y.shape[0], 1)
+
+    # The hand's sway is the rests' own: each level allowed is weighed by its prior and by how
+    # well it explains the two windows. The displacement and its covariance are the levels'
+    # mixture; the path is the most probable level's.
+    levels = [condition(s.sway_sigma * scale) for scale in s.sway_scales]
+    scores = np.array([level[5] for level in levels]) + np.asarray(s.sway_log_prior)
+    chances = np.exp(scores - scores.max())
+    chosen = int(np.argmax(chances))
+    # Levels a thousand times less probable than the best are left out (not solved).
+    kept = [k for k in range(len(levels)) if chances[k] >= NEGLIGIBLE]
+    weights_kept = chances[kept] / chances[kept].sum()
+    solved = {k: posterior(levels[k]) for k in kept}
+    theta, toward = solved[chosen][0], solved[chosen][1]
+    displacement = np.sum([c * solved[k][2] for c, k in zip(weights_kept, kept, strict=True)], 0)
+    covariance = np.sum(
+        [
+            c * (solved[k][3] + np.outer(solved[k][2] - displacement, solved[k][2] - displacement))
+            for c, k in zip(weights_kept, kept, strict=True)
+        ],
+        axis=0,
+    )
+    covariance = covariance + np.eye(3) * gap_variance(tau, first, last, s)
+    level_rms = float(np.sqrt(weights_kept @ np.asarray(s.sway_scales)[kept] ** 2))
+
+    # Posterior means of W and X at every sample. With c_k the weights carried back onto the
+    # pins, Ŵ(τ) = q Σ_k c_k Cov(W(τ), X(t_k)), whose rate q Σ_k c_k (t_k − τ)₊ is linear
+    # between samples: integrated like the velocity, in O(n).
     suffix = np.zeros((pins.shape[0] + 1, 3))
     suffix_t = np.zeros((pins.shape[0] + 1, 3))
     suffix[:-1] = np.cumsum(toward[::-1], axis=0)[::-1]
@@ -235,9 +340,6 @@ def smooth_move(
     walk_velocity = _cumulative(t, rate)
     velocity = velocity - (v_basis @ theta + walk_velocity)
     corrected = position - (p_basis @ theta + _cumulative(t, walk_velocity))
-    sway_hat = sway @ toward  # (K, 3)
-    rests = corrected[pins] - sway_hat
-    displacement = rests[k_s:].mean(axis=0) - rests[:k_s].mean(axis=0)
 
     # Reach the end rest's position along the smoothed path: the difference from its edge
     # sample (the sway estimated there) spread linearly over the move.
@@ -250,33 +352,13 @@ def smooth_move(
     epsilon = attitude @ theta[:15]
     orientation = quat.normalize(quat.multiply(quat.from_rotation_vector(epsilon), q))
 
-    # Covariance of (displacement − the true one between the two edge samples). The estimate
-    # is Lᵀy with L the weights of g = mean_end(X + S + p-error) − mean_start(...); the edge
-    # displacement's error is g less the sway's deviation at the two edges.
-    mean_weights = np.concatenate([np.full(k_s, -1.0 / k_s), np.full(k_e, 1.0 / k_e)])
-    edge = np.zeros(k_s + k_e)
-    edge[k_s - 1], edge[k_s] = 1.0, -1.0  # pins[k_s − 1] = first, pins[k_s] = last
-    delta_c = np.einsum("k,kip->ip", mean_weights, p_basis[pins])  # (3, p)
-    cross_theta = (delta_c * prior) @ h.T  # (3, 3m)
-    cross_g = cross_theta + np.kron(mean_weights @ latent @ contrasts.T, np.eye(3))
-    truth_weights = mean_weights @ latent + edge @ sway  # latent cross with g' = g + edge sway
-    cross_truth = cross_theta + np.kron(truth_weights @ contrasts.T, np.eye(3))
-    variance_truth = float(
-        mean_weights @ latent @ mean_weights + 2.0 * edge @ sway @ mean_weights + edge @ sway @ edge
-    )
-    gain_g = solve(cross_g.T)  # (3m, 3)
-    covariance = (
-        (delta_c * prior) @ delta_c.T
-        + variance_truth * np.eye(3)
-        - cross_truth @ gain_g
-        - gain_g.T @ cross_truth.T
-        + cross_g @ gain_g
-    )
-    covariance = 0.5 * (covariance + covariance.T)
     return SmoothedMove(
         orientation=orientation,
         velocity=velocity,
         position=position,
         displacement=position[last] - position[first],
         displacement_covariance=covariance,
+        misfit=solved[chosen][4],
+        sway_scale=s.sway_scales[chosen],
+        sway_level=level_rms,
     )

@@ -50,9 +50,20 @@ HAND_RESTS = RestSettings(
     smoothness_frame="device",
 )
 
+# The hand's sway, 0.7–2.8× the generic 1.3 mm, weighed by how well each level explains the
+# rests (a flat prior), and a gap in the samples (a dropped burst) widens the σ as a jerk of
+# 1 m/s^2.5 across it would: the moves with a gap of 0.1 s or more were covered as the others
+# (seeds 0–99 of six families: 64 / 93 % within 1σ / 2σ, against 63 / 90 % before). With the
+# bounds' scale 0.87, tremor 59 / 89 → 63 / 91 %, dropped bursts 62 / 88 → 62 / 91 %.
+SWAY_LEVELS = (0.7, 1.0, 1.4, 2.0, 2.8)
 # A white acceleration error of 0.0085 m/s²/√Hz besides the rounding's (generic 0.0045: the
 # sensor's noise) keeps the 1σ honest over every simulated move (tuned on seeds 0–99).
-ESKF_SMOOTHER = SmootherSettings(noise_density=0.0085)
+ESKF_SMOOTHER = SmootherSettings(
+    noise_density=0.0085,
+    gap_jerk=1.0,
+    sway_scales=SWAY_LEVELS,
+    sway_log_prior=(0.0,) * len(SWAY_LEVELS),
+)
 
 # A foot's swing turns the sensor by 10 rad/s and shakes it by 40 m/s²: the gyro's scale and
 # the accelerometer's gain count there as they never do in a hand's move, and a stance's
@@ -88,7 +99,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
-            version="eskf-9",
+            version="eskf-10",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,

@@ -1124,6 +1124,7 @@ class StrapdownTracker(Tracker):
             move.velocity[local],
             move.displacement_covariance,
             stride=stride,
+            sway_level=move.sway_level,
         )
         end = self._position[next_start].copy()
         self._hold(next_start, self._t.shape[0], end)
@@ -1149,6 +1150,7 @@ class StrapdownTracker(Tracker):
         covariance: Array,
         *,
         stride: bool = False,
+        sway_level: float = 1.0,
     ) -> tuple[Array, str | None]:
         """Write a solved move's samples [first, last] (``position`` relative to ``base``),
         bounded by what a hand can do (``core.bounds``) when the tracker has bounds; the
@@ -1193,7 +1195,9 @@ class StrapdownTracker(Tracker):
             ):
                 self._position[rows] = base
                 self._velocity[rows] = 0.0
-                return np.eye(3) * bounds.turn_sigma**2, None
+                # The held turn's σ is the hand's sway between the two rests' edges: as
+                # much more as the rests said the hand swayed.
+                return np.eye(3) * (bounds.turn_sigma * sway_level) ** 2, None
             self._position[rows] = base + relative
             self._velocity[rows] = velocity
             return bound.covariance, None
