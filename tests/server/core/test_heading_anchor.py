@@ -193,3 +193,92 @@ def test_live_batches_and_a_replay_anchor_alike_bit_for_bit() -> None:
 def test_the_heading_is_said_in_words(source: str, reference: str | None, expected: str) -> None:
     assert heading_text(source, reference) == expected
     assert "drifts" in heading_text("gyroscope", reference)
+
+
+def _held(recording: Recording) -> Recording:
+    """The same samples with each OS value held over two rows (a page that attaches the last
+    orientation event to a motion sample that came before the next)."""
+    s = recording.samples
+    held = s.os_orientation.copy()
+    held[1::2] = held[0:-1:2]
+    return Recording(
+        samples=Samples.create(s.t, s.accelerometer, s.gyroscope, held),
+        truth=recording.truth,
+        metadata=recording.metadata,
+    )
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_an_uncalibrated_gyro_s_bias_comes_from_the_os(hold: bool) -> None:
+    # 4 °/s about the screen's axis, beyond VQF's own reach (it clips at 2 °/s); the OS 50 ms
+    # late: the bias it shows is the gyro's within 0.2 °/s after half a minute (the mean's
+    # error is the OS's lag error, a few degrees, over the time compared).
+    recording = _waving(duration=60.0, bias_deg_s=4.0, seed=7)
+    if hold:
+        recording = _held(recording)
+    s = recording.samples
+    block = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    late = s.t > 30.0
+    error = np.degrees(block.gyroscope_bias[late] - np.radians([0.1, -0.1, 4.0]))
+    assert float(np.max(np.abs(error))) < 0.2
+    # VQF alone keeps a bias it cannot reach: its tilt is worse than with the OS's.
+    truth = recording.truth.orientation
+    assert truth is not None
+    alone = FusedOrientation(OrientationSettings(os_bias=False)).update(
+        s.t, s.gyroscope, s.accelerometer, s.os_orientation
+    )
+    tilt_alone = bench.orientation_errors(alone.orientation, truth)[0]
+    tilt_with = bench.orientation_errors(block.orientation, truth)[0]
+    assert tilt_with < tilt_alone
+
+
+def test_a_calibrated_gyro_keeps_vqf_s_own_bias_bit_for_bit() -> None:
+    # 0.6 °/s is within VQF's reach: the OS's estimate gathers readings but never takes over.
+    s = _waving(duration=40.0, seed=2).samples
+    on = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    off = FusedOrientation(OrientationSettings(os_bias=False)).update(
+        s.t, s.gyroscope, s.accelerometer, s.os_orientation
+    )
+    assert np.array_equal(on.orientation, off.orientation)
+    assert np.array_equal(on.gyroscope_bias, off.gyroscope_bias)
+
+
+def test_an_os_that_starts_wrong_does_not_set_the_bias() -> None:
+    # The OS starts 15° off in tilt and converges within 0.8 s (Android's rotation vector
+    # settles so; 0.33 rad/s, under the gate): those corrections are no gyro bias, and the
+    # first second is skipped.
+    recording = _waving(duration=60.0, bias_deg_s=4.0, seed=9)
+    s = recording.samples
+    fading = np.radians(15.0) * np.clip(1.0 - s.t / 0.8, 0.0, 1.0)
+    start_error = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), fading)
+    os_q = quat.multiply(start_error, s.os_orientation)
+    late = s.t > 30.0
+    truth_bias = np.radians([0.1, -0.1, 4.0])
+
+    def worst_error(settings: OrientationSettings) -> float:
+        block = FusedOrientation(settings).update(s.t, s.gyroscope, s.accelerometer, os_q)
+        return float(np.max(np.abs(np.degrees(block.gyroscope_bias[late] - truth_bias))))
+
+    assert worst_error(OrientationSettings()) < 0.2
+    # Without the skip the start's 15° count as a bias, about 0.5 °/s after half a minute.
+    assert worst_error(OrientationSettings(os_bias_skip=0.0)) > 0.3
+
+
+@pytest.mark.parametrize("chunk", [1, 5, 7, 64])
+def test_the_os_bias_s_handover_streams_as_it_replays(chunk: int) -> None:
+    # The handover splits VQF's batch at its row, and the estimate is a loop in row order: a
+    # live stream of any batch size gives the replay's orientation and bias bit for bit.
+    s = _waving(duration=12.0, bias_deg_s=4.0, seed=11).samples
+    whole = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+    assert np.any(np.abs(whole.gyroscope_bias[-1]) > np.radians(3.0))  # it was handed over
+    live = FusedOrientation()
+    parts = [
+        live.update(b.t, b.gyroscope, b.accelerometer, b.os_orientation)
+        for b in (s.slice(k, k + chunk) for k in range(0, len(s), chunk))
+    ]
+    assert np.array_equal(whole.orientation, np.concatenate([p.orientation for p in parts]))
+    assert np.array_equal(whole.gyroscope_bias, np.concatenate([p.gyroscope_bias for p in parts]))
+    tracked = run(create(DEFAULT), s)
+    streamed = run(create(DEFAULT), s, chunk=chunk)
+    assert np.array_equal(tracked.poses.orientation, streamed.poses.orientation)
+    assert np.array_equal(tracked.poses.position, streamed.poses.position)

@@ -21,10 +21,15 @@ The phone's own OS orientation (``Samples.os_orientation``, what ``deviceorienta
   relative one). The pseudo-field has a constant norm and no dip, so VQF never rejects it.
 - tilt: the estimate is turned about a horizontal world axis toward the OS's tilt through a
   first-order low-pass of their difference whose time constant grows with the rotation rate,
-  ``tilt_tau · (1 + |ω| / tilt_rate)``: at walking rates it follows the OS (whose tilt is
-  2.2–2.4° RMS on the real walks where VQF online keeps 5.4–6.2°), on fast turns it keeps the
-  gyro-integrated tilt, where the OS lags (tuned on the simulated families, seeds 0–19, and the
-  three real walks).
+  ``tilt_tau · (1 + |ω| / tilt_rate)``, by ``tilt_weight`` (0.9) of that difference: at
+  walking rates it mostly follows the OS, whose fast wobble the low-pass smooths, and keeps a
+  tenth of VQF's own tilt, whose slow errors differ from the OS's; on fast turns it keeps the
+  gyro-integrated tilt, where the OS lags. On the three real walks (Tyrex) the live tilt is
+  0.91–0.98× the OS's.
+- gyro bias: a gyro whose bias is beyond VQF's own estimate's reach (an uncalibrated one: the
+  Tyrex phone's is 4°/s off, VQF clips its estimate at 2°/s) is corrected by the bias the OS
+  orientation shows, the gyro's mean disagreement with the OS's turns (``_os_bias_rows``);
+  VQF's tilt there goes from 5.4–6.2° to 1.9–2.3°, which is what lets the tilt lean on it.
 
 Samples without an OS orientation give VQF's 6D estimate, as before. The anchor is a function of
 the samples alone (VQF's state and the low-pass's), so it does not depend on how blocks are cut.
@@ -171,8 +176,44 @@ class OrientationSettings:
     os_anchor: bool = True  # the OS orientation, when the samples carry it, anchors the estimate
     tau_heading: float = 3.0  # s, VQF's magnetometer time constant for the OS's north
     os_tilt: bool = True  # the anchor's tilt part (False: the heading only)
-    tilt_tau: float = 0.03  # s, the OS tilt's low-pass time constant when still
+    # The tilt's blend toward the OS (see the module's docstring). Fitted on the three Tyrex
+    # walks at both grades (the live tilt against the OS's, whole walk and after 10 s) and on
+    # the simulated families (seeds 0–19, the live tilt): 0.1–0.3 s and 0.85–0.95 all give
+    # 0.91–0.99× the OS's tilt on the six walks and the families within ±0.7 % of 0.03 s and 1
+    # but for free waving (0.70–0.88×); 0.5–1 s loses the phoning walk (1.01–1.05×). With VQF's
+    # tilt far off the OS's (5–6° against 2.2–2.4°, an uncalibrated gyro before the bias below),
+    # 0.03 s and 1 (eskf-9) were needed; with the bias VQF's tilt is 0.94–1.21× the OS's.
+    tilt_tau: float = 0.1  # s, the OS tilt's low-pass time constant when still
     tilt_rate: float = 0.5  # rad/s, the rotation rate at which that time constant doubles
+    # –, the share of the low-passed turn toward the OS's tilt applied: VQF keeps the rest, so
+    # the estimate averages two tilts whose slow errors (walking accelerations) differ.
+    tilt_weight: float = 0.9
+    # The gyro's bias from its disagreement with the OS orientation (``_os_bias_rows``), for a
+    # gyro whose bias VQF cannot reach: the Tyrex Nexus 5's uncalibrated gyro is 4°/s off,
+    # beyond VQF's 2°/s clip, where VQF online keeps 5.4–6.2° of tilt (1.9–2.3° with this bias).
+    os_bias: bool = True
+    # s, the estimate's averaging time (a running mean until then). On the Tyrex walks 10–30 s
+    # make the heading 2–5 % worse (its noise), 100 s and longer alike: the bias of a phone's
+    # gyro drifts over minutes (temperature), so 100.
+    os_bias_tau: float = 100.0
+    # rad/s: a window's disagreement above this is no bias (the OS's start, a reset of its
+    # estimate): on the Tyrex walks the OS's first 0.25 s disagrees by 1.2–1.9 rad/s, the other
+    # windows by at most 0.3 (99 % below 0.23, the bias itself 0.07).
+    os_bias_gate: float = 0.35
+    os_bias_window: float = 0.25  # s, the disagreement is summed over windows this long
+    os_bias_skip: float = 1.0  # s, no reading until this long after the first OS value
+    # The estimate replaces VQF's own bias (zeroed, its estimation while moving stopped) once
+    # at least ``os_bias_handover`` has been compared and the estimate's norm is at least
+    # ``os_bias_least`` + ``os_bias_slack`` / (time compared): beyond VQF's reach (its clip,
+    # VQF's default biasClip of 2°/s) by more than the OS's own error can fake (the readings
+    # telescope: the mean's error is the OS's error difference over the time compared, a few
+    # degrees: 0.05 rad). A calibrated gyro, a browser's (the simulated phones' ≤ 1.7°/s),
+    # keeps VQF's estimate; the families' live tilt with 0.05 is that of no OS bias within
+    # 0.4 %, with 0 (hand over whenever beyond 2°/s) up to 2.3 % worse.
+    os_bias_handover: float = 1.0  # s
+    os_bias_least: float = 2.0 * math.pi / 180.0  # rad/s
+    os_bias_slack: float = 0.05  # rad
+    os_bias_exclusive: bool = True  # VQF's estimation while moving stops at the handover
 
 
 @dataclass(frozen=True)
@@ -199,6 +240,7 @@ class FusedOrientation:
         self._last_t: float | None = None
         self._anchored = False  # an OS orientation was seen: VQF's 9D output from then on
         self._tilt = (0.0, 0.0)  # rad, world frame: the low-passed turn toward the OS's tilt
+        self._os_bias = _OsBiasState()
 
     @property
     def anchored(self) -> bool:
@@ -224,10 +266,10 @@ class FusedOrientation:
         gyro = np.asarray(gyroscope, dtype=np.float64)
         if not np.isfinite(gyro).all():
             gyro = np.nan_to_num(gyro)
-        scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
         accelerometer = np.ascontiguousarray(accelerometer, np.float64)
         rows = _os_rows(os_orientation) if self.settings.os_anchor else None
         if rows is None and not self._anchored:
+            scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
             out = self._filter.updateBatch(scaled, accelerometer)
             n = t.shape[0]
             # The bias VQF estimates is of the scaled rate; at a steady rate that is the true one.
@@ -245,8 +287,18 @@ class FusedOrientation:
                 north=np.zeros((n, 3)),
             )
         valid, q_os, north = rows.valid, rows.unit, rows.north
+        handover: int | None = None
+        if self.settings.os_bias:
+            os_bias, handover = _os_bias_rows(
+                self._os_bias, t, gyro, dt, q_os, valid, self.settings
+            )
+            gyro = gyro - os_bias
+        scaled = np.ascontiguousarray(gyro * (dt / self.settings.sample_time)[:, None])
         # A zero vector is no magnetometer reading for VQF: rows without the OS's are skipped.
-        out = self._filter.updateBatch(scaled, accelerometer, north)
+        out = self._update_filter(scaled, accelerometer, north, handover)
+        bias = np.asarray(out["bias"])
+        if self.settings.os_bias:
+            bias = bias + os_bias
         # Before the first OS row VQF's heading offset is zero: quat9D equals quat6D there.
         orientation = np.asarray(out["quat9D"])
         anchored: Array = np.asarray(self._anchored | (np.cumsum(valid) > 0))
@@ -260,10 +312,39 @@ class FusedOrientation:
             )
         return OrientationBlock(
             orientation=orientation,
-            gyroscope_bias=np.asarray(out["bias"]),
+            gyroscope_bias=bias,
             rest=np.asarray(out["restDetected"], dtype=bool),
             anchored=np.asarray(anchored, dtype=bool),
         )
+
+    def _update_filter(
+        self, scaled: Array, accelerometer: Array, north: Array, handover: int | None
+    ) -> dict[str, Array]:
+        """VQF's 9D update of a block. At the OS bias's handover row VQF's own bias estimate
+        is zeroed and its estimation while moving stops (the OS's bias is subtracted from
+        then on; at rests VQF still estimates what is left): one ``updateBatch`` before that
+        row, one from it (VQF steps row by row, so the split changes nothing else)."""
+        if handover is None:
+            return dict(self._filter.updateBatch(scaled, accelerometer, north))
+        parts = []
+        if handover > 0:
+            parts.append(
+                self._filter.updateBatch(
+                    scaled[:handover], accelerometer[:handover], north[:handover]
+                )
+            )
+        self._filter.setBiasEstimate(np.zeros(3))
+        if self.settings.os_bias_exclusive:
+            self._filter.setMotionBiasEstEnabled(False)
+        parts.append(
+            self._filter.updateBatch(scaled[handover:], accelerometer[handover:], north[handover:])
+        )
+        if len(parts) == 1:
+            return dict(parts[0])
+        return {
+            key: np.concatenate([np.asarray(part[key]) for part in parts])
+            for key in ("quat9D", "bias", "restDetected")
+        }
 
     def _toward_os_tilt(
         self, orientation: Array, q_os: Array, valid: Array, dt: Array, gyro: Array
@@ -288,16 +369,124 @@ class FusedOrientation:
                 b,
                 s.tilt_tau,
                 s.tilt_rate,
+                s.tilt_weight,
             )
             result = np.array(out, dtype=np.float64).reshape(-1, 4)
         else:
             result, a, b = _tilt_columns(
-                orientation, q_os, valid, dt, gyro, a, b, s.tilt_tau, s.tilt_rate
+                orientation,
+                q_os,
+                valid,
+                dt,
+                gyro,
+                a,
+                b,
+                s.tilt_tau,
+                s.tilt_rate,
+                s.tilt_weight,
             )
         # Flushed to zero before they become subnormal (an OS that agrees exactly, decaying
         # geometrically), whose arithmetic is a hundred times slower.
         self._tilt = (a if abs(a) > 1e-150 else 0.0, b if abs(b) > 1e-150 else 0.0)
         return result
+
+
+@dataclass
+class _OsBiasState:
+    """The OS-derived gyro bias estimate between blocks."""
+
+    bias: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s, device frame
+    elapsed: float = 0.0  # s, the time compared so far (the running mean's length)
+    previous: tuple[float, float, float, float] | None = None  # the last row's OS value
+    window: float = math.nan  # the current window's index, floor(t / os_bias_window)
+    start: float = math.nan  # s, the first OS value's time
+    applied: bool = False  # the handover has happened: the estimate is the gyro's bias
+    pending: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # its Σ(ω·dt − turn), Σdt
+
+
+def _os_bias_rows(
+    state: _OsBiasState,
+    t: Array,
+    gyro: Array,
+    dt: Array,
+    q_os: Array,
+    valid: Array,
+    settings: OrientationSettings,
+) -> tuple[Array, int | None]:
+    """The gyro bias to subtract at each row (zero until the handover), from the gyro's
+    disagreement with the OS orientation, and the handover's row when it falls in this block.
+
+    Each row whose OS value and the previous row's are both valid gives the disagreement
+    ω·dt − turn, where the OS's turn is the rotation vector of q_prev⁻¹ ⊗ q to first order
+    (2·its vector part, the sign of its scalar part: the turn of one sample is a few degrees).
+    Summed over windows of ``os_bias_window`` seconds of sample time (t's own, so the windows
+    do not depend on how blocks are cut) and divided by the summed dt, it is one reading of the
+    bias (device frame; a page that holds the last OS value adds a zero turn and the next row
+    the turn of two: the sum is the same). The OS integrates a calibrated gyro and corrects its
+    own drift, so its turns are the true ones on average and its lag and noise telescope away.
+    The readings are averaged by a first-order low-pass of time constant ``os_bias_tau`` (a
+    running mean until that much time has been compared); a reading above ``os_bias_gate``
+    (a reset of the OS's estimate) is left out, and so is every reading before ``os_bias_skip``
+    after the first OS value (the OS's own start). The estimate changes at a window's end.
+    It is applied from the handover on (see ``OrientationSettings``); before, VQF's own serves.
+
+    The differences are numpy columns (the same operation on each element whatever the cut),
+    the sums a Python loop in row order, so the result does not depend on how blocks are cut."""
+    tau, gate, length = settings.os_bias_tau, settings.os_bias_gate, settings.os_bias_window
+    n = t.shape[0]
+    if math.isnan(state.start):
+        state.start = float(t[int(np.argmax(valid))])  # the block has an OS value
+    least, slack = settings.os_bias_least, settings.os_bias_slack
+    settled = state.start + settings.os_bias_skip
+    handover = settings.os_bias_handover
+    applied, handover_row = state.applied, None
+    previous_q = np.empty((n, 4))
+    previous_ok = np.empty(n, dtype=bool)
+    previous_q[1:], previous_ok[1:] = q_os[:-1], valid[:-1]
+    if state.previous is None:
+        previous_q[0], previous_ok[0] = quat.IDENTITY, False
+    else:
+        previous_q[0], previous_ok[0] = state.previous, True
+    last_w, last_x, last_y, last_z = q_os[-1].tolist()
+    state.previous = (last_w, last_x, last_y, last_z) if valid[-1] else None
+    pw, px, py, pz = previous_q[:, 0], previous_q[:, 1], previous_q[:, 2], previous_q[:, 3]
+    w, x, y, z = q_os[:, 0], q_os[:, 1], q_os[:, 2], q_os[:, 3]
+    rw = pw * w + px * x + py * y + pz * z
+    two = np.where(rw >= 0.0, 2.0, -2.0)
+    disagreement = gyro * dt[:, None]
+    disagreement[:, 0] -= two * (pw * x - px * w - py * z + pz * y)
+    disagreement[:, 1] -= two * (pw * y - py * w - pz * x + px * z)
+    disagreement[:, 2] -= two * (pw * z - pz * w - px * y + py * x)
+    usable = (previous_ok & valid & (t >= settled)).tolist()
+    windows = np.floor(t / length).tolist()
+    steps, times = disagreement.tolist(), dt.tolist()
+    bx, by, bz = state.bias
+    elapsed, current = state.elapsed, state.window
+    sx, sy, sz, st = state.pending
+    out: list[tuple[float, float, float]] = []
+    zero = (0.0, 0.0, 0.0)
+    for k in range(n):
+        if windows[k] != current:
+            if st > 0.0 and sx * sx + sy * sy + sz * sz <= (gate * st) * (gate * st):
+                elapsed += st
+                gain = st / min(tau, elapsed)
+                bx += gain * (sx / st - bx)
+                by += gain * (sy / st - by)
+                bz += gain * (sz / st - bz)
+                if (
+                    not applied
+                    and elapsed >= handover
+                    and math.sqrt(bx * bx + by * by + bz * bz) >= least + slack / elapsed
+                ):
+                    applied, handover_row = True, k
+            current, sx, sy, sz, st = windows[k], 0.0, 0.0, 0.0, 0.0
+        if usable[k]:
+            ax, ay, az = steps[k]
+            sx, sy, sz, st = sx + ax, sy + ay, sz + az, st + times[k]
+        out.append((bx, by, bz) if applied else zero)
+    state.bias, state.elapsed, state.window = (bx, by, bz), elapsed, current
+    state.pending, state.applied = (sx, sy, sz, st), applied
+    return np.array(out, dtype=np.float64).reshape(n, 3), handover_row
 
 
 def _tilt_rows(
@@ -310,10 +499,12 @@ def _tilt_rows(
     b: float,
     tau: float,
     rate: float,
+    weight: float,
 ) -> tuple[list[float], float, float]:
     """:func:`_tilt_columns` on Python floats, row by row, the same operations in order."""
     out: list[float] = []
     for k, (ew, ex, ey, ez) in enumerate(orientation):
+        gx, gy, gz = gyro[k]
         if valid[k]:
             w, x, y, z = q_os[k]
             # d = q ⊗ q_os⁻¹; the OS's up in the estimate's world is R(d)·ẑ.
@@ -323,13 +514,13 @@ def _tilt_rows(
             dz = ez * w - ew * z - ex * y + ey * x
             target_x = 2.0 * (dy * dz - dw * dx)
             target_y = -2.0 * (dx * dz + dw * dy)
-            gx, gy, gz = gyro[k]
             speed = math.sqrt(gx * gx + gy * gy + gz * gz)
             gain = min(1.0, dt[k] / (tau * (1.0 + speed / rate)))
             a += gain * (target_x - a)
             b += gain * (target_y - b)
-        norm = math.sqrt(1.0 + (0.25 * a * a + 0.25 * b * b))
-        hw, hx, hy = 1.0 / norm, (0.5 * a) / norm, (0.5 * b) / norm
+        ta, tb = weight * a, weight * b
+        norm = math.sqrt(1.0 + (0.25 * ta * ta + 0.25 * tb * tb))
+        hw, hx, hy = 1.0 / norm, (0.5 * ta) / norm, (0.5 * tb) / norm
         ow = hw * ew - hx * ex - hy * ey
         ox = hw * ex + hx * ew + hy * ez
         oy = hw * ey - hx * ez + hy * ew
@@ -349,6 +540,7 @@ def _tilt_columns(
     b: float,
     tau: float,
     rate: float,
+    weight: float,
 ) -> tuple[Array, float, float]:
     """The estimate turned toward the OS's tilt: (v × ẑ) of the OS's up v = R(q ⊗ q_os⁻¹)·ẑ in
     the estimate's world, low-passed with gain min(1, dt / (tau·(1 + |ω| / rate))), applied
@@ -356,13 +548,13 @@ def _tilt_columns(
     few degrees) before the estimate."""
     ew, ex, ey, ez = orientation[:, 0], orientation[:, 1], orientation[:, 2], orientation[:, 3]
     w, x, y, z = q_os[:, 0], q_os[:, 1], q_os[:, 2], q_os[:, 3]
+    gx, gy, gz = gyro[:, 0], gyro[:, 1], gyro[:, 2]
     dw = ew * w + ex * x + ey * y + ez * z
     dx = ex * w - ew * x - ey * z + ez * y
     dy = ey * w - ew * y + ex * z - ez * x
     dz = ez * w - ew * z - ex * y + ey * x
     target_x = 2.0 * (dy * dz - dw * dx)
     target_y = -2.0 * (dx * dz + dw * dy)
-    gx, gy, gz = gyro[:, 0], gyro[:, 1], gyro[:, 2]
     speed = np.sqrt(gx * gx + gy * gy + gz * gz)
     gain = np.minimum(1.0, dt / (tau * (1.0 + speed / rate)))
     m = gain.shape[0]
@@ -373,6 +565,7 @@ def _tilt_columns(
             a += g[k] * (tx[k] - a)
             b += g[k] * (ty[k] - b)
         turn_x[k], turn_y[k] = a, b
+    turn_x, turn_y = weight * turn_x, weight * turn_y
     norm = np.sqrt(1.0 + (0.25 * turn_x * turn_x + 0.25 * turn_y * turn_y))
     hw, hx, hy = 1.0 / norm, (0.5 * turn_x) / norm, (0.5 * turn_y) / norm
     out = np.empty(orientation.shape)

@@ -88,7 +88,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
-            version="eskf-9",
+            version="eskf-10",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
