@@ -25,7 +25,7 @@ The phone's own OS orientation (``Samples.os_orientation``, what ``deviceorienta
   walking rates it mostly follows the OS, whose fast wobble the low-pass smooths, and keeps a
   tenth of VQF's own tilt, whose slow errors differ from the OS's; on fast turns it keeps the
   gyro-integrated tilt, where the OS lags. On the three real walks (Tyrex) the live tilt is
-  0.91–0.98× the OS's.
+  0.94–0.98× the OS's at both grades.
 - gyro bias: a gyro whose bias is beyond VQF's own estimate's reach (an uncalibrated one: the
   Tyrex phone's is 4°/s off, VQF clips its estimate at 2°/s) is corrected by the bias the OS
   orientation shows, the gyro's mean disagreement with the OS's turns (``_os_bias_rows``);
@@ -463,10 +463,12 @@ def _os_bias_rows(
     bx, by, bz = state.bias
     elapsed, current = state.elapsed, state.window
     sx, sy, sz, st = state.pending
-    out: list[tuple[float, float, float]] = []
-    zero = (0.0, 0.0, 0.0)
-    for k in range(n):
-        if windows[k] != current:
+    # The bias applied from each row on where it changes (the handover, a window's end).
+    changes: list[tuple[int, float, float, float]] = [
+        (0, bx, by, bz) if applied else (0, 0.0, 0.0, 0.0)
+    ]
+    for k, (window, ok, (ax, ay, az), step) in enumerate(zip(windows, usable, steps, times)):
+        if window != current:
             if st > 0.0 and sx * sx + sy * sy + sz * sz <= (gate * st) * (gate * st):
                 elapsed += st
                 gain = st / min(tau, elapsed)
@@ -479,14 +481,17 @@ def _os_bias_rows(
                     and math.sqrt(bx * bx + by * by + bz * bz) >= least + slack / elapsed
                 ):
                     applied, handover_row = True, k
-            current, sx, sy, sz, st = windows[k], 0.0, 0.0, 0.0, 0.0
-        if usable[k]:
-            ax, ay, az = steps[k]
-            sx, sy, sz, st = sx + ax, sy + ay, sz + az, st + times[k]
-        out.append((bx, by, bz) if applied else zero)
+                if applied:
+                    changes.append((k, bx, by, bz))
+            current, sx, sy, sz, st = window, 0.0, 0.0, 0.0, 0.0
+        if ok:
+            sx, sy, sz, st = sx + ax, sy + ay, sz + az, st + step
     state.bias, state.elapsed, state.window = (bx, by, bz), elapsed, current
     state.pending, state.applied = (sx, sy, sz, st), applied
-    return np.array(out, dtype=np.float64).reshape(n, 3), handover_row
+    starts = [change[0] for change in changes] + [n]
+    values = np.array([change[1:] for change in changes], dtype=np.float64)
+    out = np.repeat(values, np.diff(starts), axis=0)
+    return out, handover_row
 
 
 def _tilt_rows(
