@@ -467,7 +467,8 @@ def _os_bias_rows(
     changes: list[tuple[int, float, float, float]] = [
         (0, bx, by, bz) if applied else (0, 0.0, 0.0, 0.0)
     ]
-    for k, (window, ok, (ax, ay, az), step) in enumerate(zip(windows, usable, steps, times)):
+    rows = zip(windows, usable, steps, times, strict=True)
+    for k, (window, ok, (ax, ay, az), step) in enumerate(rows):
         if window != current:
             if st > 0.0 and sx * sx + sy * sy + sz * sz <= (gate * st) * (gate * st):
                 elapsed += st
