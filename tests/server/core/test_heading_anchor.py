@@ -7,6 +7,7 @@ import pytest
 
 from phonepose import bench
 from phonepose.core import quaternion as quat
+from phonepose.core import simulate as sim
 from phonepose.core.orientation import FusedOrientation, OrientationSettings, heading_text
 from phonepose.core.samples import Recording, Samples, Truth
 from phonepose.core.trackers import create, default_name
@@ -282,3 +283,23 @@ def test_the_os_bias_s_handover_streams_as_it_replays(chunk: int) -> None:
     streamed = run(create(DEFAULT), s, chunk=chunk)
     assert np.array_equal(tracked.poses.orientation, streamed.poses.orientation)
     assert np.array_equal(tracked.poses.position, streamed.poses.position)
+
+
+def test_an_os_that_disagrees_with_the_gyro_gives_no_bias() -> None:
+    # A shoe's OS lags its 10 rad/s swings: most windows disagree beyond the gate, and what
+    # the gate keeps is no bias to trust. VQF keeps its own, bit for bit.
+    for seed in (1000, 1001, 1003):
+        s = sim.simulate_walk(seed=seed, rate_hz=60.0, variation=sim.Variation()).samples
+        on = FusedOrientation().update(s.t, s.gyroscope, s.accelerometer, s.os_orientation)
+        off = FusedOrientation(OrientationSettings(os_bias=False)).update(
+            s.t, s.gyroscope, s.accelerometer, s.os_orientation
+        )
+        assert np.array_equal(on.gyroscope_bias, off.gyroscope_bias)
+        # Without the agreement, the gate's leavings are handed over as a bias.
+        loose = FusedOrientation(OrientationSettings(os_bias_agree=0.0)).update(
+            s.t, s.gyroscope, s.accelerometer, s.os_orientation
+        )
+        if not np.array_equal(loose.gyroscope_bias, off.gyroscope_bias):
+            break
+    else:
+        raise AssertionError("no simulated walk handed a bias over without the agreement")

@@ -209,10 +209,15 @@ class OrientationSettings:
     # telescope: the mean's error is the OS's error difference over the time compared, a few
     # degrees: 0.05 rad). A calibrated gyro, a browser's (the simulated phones' ≤ 1.7°/s),
     # keeps VQF's estimate; the families' live tilt with 0.05 is that of no OS bias within
-    # 0.4 %, with 0 (hand over whenever beyond 2°/s) up to 2.3 % worse.
+    # 0.4 %, with 0 (hand over whenever beyond 2°/s) up to 2.3 % worse. And only where the OS
+    # agrees with the gyro: at least ``os_bias_agree`` of the time compared kept by the gate
+    # (the Tyrex walks ~99 %; a simulated shoe's, whose OS lags its 10 rad/s swings, ~35–50 %:
+    # its readings are what the gate leaves, biased, and handed over 16 of 32 simulated walks
+    # a wrong bias without this, 1 of 32 with it).
     os_bias_handover: float = 1.0  # s
     os_bias_least: float = 2.0 * math.pi / 180.0  # rad/s
     os_bias_slack: float = 0.05  # rad
+    os_bias_agree: float = 0.9  # –, the least share of the time compared that the gate kept
     os_bias_exclusive: bool = True  # VQF's estimation while moving stops at the handover
 
 
@@ -397,6 +402,7 @@ class _OsBiasState:
 
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s, device frame
     elapsed: float = 0.0  # s, the time compared so far (the running mean's length)
+    compared: float = 0.0  # s, that and the time of the windows the gate left out
     previous: tuple[float, float, float, float] | None = None  # the last row's OS value
     window: float = math.nan  # the current window's index, floor(t / os_bias_window)
     start: float = math.nan  # s, the first OS value's time
@@ -436,7 +442,7 @@ def _os_bias_rows(
     n = t.shape[0]
     if math.isnan(state.start):
         state.start = float(t[int(np.argmax(valid))])  # the block has an OS value
-    least, slack = settings.os_bias_least, settings.os_bias_slack
+    least, slack, agree = settings.os_bias_least, settings.os_bias_slack, settings.os_bias_agree
     settled = state.start + settings.os_bias_skip
     handover = settings.os_bias_handover
     applied, handover_row = state.applied, None
@@ -461,7 +467,7 @@ def _os_bias_rows(
     windows = np.floor(t / length).tolist()
     steps, times = disagreement.tolist(), dt.tolist()
     bx, by, bz = state.bias
-    elapsed, current = state.elapsed, state.window
+    elapsed, current, compared = state.elapsed, state.window, state.compared
     sx, sy, sz, st = state.pending
     # The bias applied from each row on where it changes (the handover, a window's end).
     changes: list[tuple[int, float, float, float]] = [
@@ -470,6 +476,7 @@ def _os_bias_rows(
     rows = zip(windows, usable, steps, times, strict=True)
     for k, (window, ok, (ax, ay, az), step) in enumerate(rows):
         if window != current:
+            compared += st
             if st > 0.0 and sx * sx + sy * sy + sz * sz <= (gate * st) * (gate * st):
                 elapsed += st
                 gain = st / min(tau, elapsed)
@@ -479,6 +486,7 @@ def _os_bias_rows(
                 if (
                     not applied
                     and elapsed >= handover
+                    and elapsed >= agree * compared
                     and math.sqrt(bx * bx + by * by + bz * bz) >= least + slack / elapsed
                 ):
                     applied, handover_row = True, k
@@ -488,6 +496,7 @@ def _os_bias_rows(
         if ok:
             sx, sy, sz, st = sx + ax, sy + ay, sz + az, st + step
     state.bias, state.elapsed, state.window = (bx, by, bz), elapsed, current
+    state.compared = compared
     state.pending, state.applied = (sx, sy, sz, st), applied
     starts = [change[0] for change in changes] + [n]
     values = np.array([change[1:] for change in changes], dtype=np.float64)
