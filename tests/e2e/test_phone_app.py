@@ -543,7 +543,10 @@ def test_a_wave_without_rest_is_said_held_on_phone_and_viewer_and_gives_no_readi
     expect(item).to_have_count(1)
     expect(item).to_have_attribute("data-unresolved", "true")
     expect(item).to_contain_text("No reading: ")
-    assert "±" not in item.inner_text()
+    # No reading with a ±: the only ± may be in the reason ("too uncertain to measure (±0.62 m
+    # after 12 s)", where the wave's integral stayed within the 3 m a hand may go).
+    reason = page.get_by_test_id("measurement-unresolved").inner_text()
+    assert "±" not in item.inner_text().replace(reason, "")
     listed = viewer.get_by_test_id("viewer-measurement")
     expect(listed).to_have_count(1)
     expect(listed).to_contain_text("No reading: ")

@@ -195,3 +195,44 @@ def test_bench_load_is_not_implemented_yet(capsys: pytest.CaptureFixture[str]) -
     args = cli.build_parser().parse_args(["bench", "load"])
     assert bench.main(args) == bench.EXIT_NOT_IMPLEMENTED
     assert "not implemented" in capsys.readouterr().err
+
+
+def test_a_walks_verdict_at_browser_grade_weighs_every_timing_draw() -> None:
+    """One timing draw can go either way: the browser-grade verdict compares the means over
+    every draw, and says how many the default won; as recorded, the one run decides."""
+    from types import SimpleNamespace
+
+    default = "eskf"
+
+    def job(
+        grade: str, ours: float, theirs: float, draws: dict[str, list[float]] | None
+    ) -> dict[str, object]:
+        out: dict[str, object] = {
+            "recording": "walk",
+            "grade": grade,
+            "trackers": {
+                default: {"loop_closure_percent": ours},
+                "xio-foot": {"loop_closure_percent": theirs},
+            },
+        }
+        if draws is not None:
+            out["walk_draws"] = draws
+        return out
+
+    draws = {default: [1.9, 1.0, 1.1, 0.9], "xio-foot": [1.2, 1.6, 1.7, 1.8]}
+    result = SimpleNamespace(
+        default_tracker=default,
+        datasets={
+            "recordings": [
+                job("recorded", 0.3, 0.5, None),
+                job("browser", 1.9, 1.2, draws),
+                job("browser", 1.0, 1.5, {default: [1.0, 2.0], "xio-foot": [1.5, 1.0]}),
+            ]
+        },
+    )
+    lines = bench.walk_verdicts(result)  # type: ignore[arg-type]
+    assert lines[0].startswith("- PASS: walk (recorded) loop closes to 0.30 %")
+    assert lines[1].startswith("- PASS: walk (browser, mean over 4 timing draws)")
+    assert "1.23 % with eskf (0.90–1.90)" in lines[1] and "better in 3 of 4" in lines[1]
+    assert "the tables' draw: 1.90 / 1.20 %" in lines[1]
+    assert lines[2].startswith("- FAIL: walk (browser, mean over 2")  # 1.5 against 1.25

@@ -100,6 +100,10 @@ BROWSER_RATE_HZ = 60.0  # Hz, a browser's devicemotion rate
 BROWSER_JITTER_S = 0.003  # s, standard deviation of each event interval's jitter
 BROWSER_MIN_INTERVAL_S = 0.001  # s, jittered intervals are clipped up to this
 BROWSER_SEED = 2018  # the resampler's jitter draw: one fixed draw, so runs agree
+# A walk's loop closure at browser grade hangs on the one timing draw (1.1–2.6 % for the default
+# over twelve draws of the x-io walk): the walks' verdict compares the means over this many
+# draws (BROWSER_SEED, BROWSER_SEED + 1, …), the first of them the tables' own.
+WALK_DRAWS = 8
 WINDOWS_AFTER_REST_S = (2.0, 5.0)  # s, position error windows after each rest ends
 LOOP_PATH_LENGTH_M = 25.0  # m, x-io's short walk (loop closure as % of this)
 CALIBRATION_MIN_POSE_S = 1.5  # s, shortest still pose for the Tyrex calibration recording
@@ -720,7 +724,24 @@ def dataset_job(path_text: str, grade: str, tracker_names: Sequence[str]) -> dic
         except ValueError as error:
             per_tracker[name] = {"error": str(error)}
     out["trackers"] = per_tracker
+    if grade == "browser" and sidecar.get("loop_closed"):
+        raw = read_csv(path.read_bytes())
+        out["walk_draws"] = {
+            name: [
+                _loop_closure(browser_grade(raw, seed=BROWSER_SEED + k), sidecar, name)
+                for k in range(WALK_DRAWS)
+            ]
+            for name in (trackers.default_name(), *WALK_TRACKERS)
+            if name in tracker_names
+        }
     return out
+
+
+def _loop_closure(recording: Recording, sidecar: dict[str, Any], tracker: str) -> float:
+    """How far from its start a closed walk ends, in % of its length."""
+    positions = replay(recording, tracker).trajectory.position
+    length = float(sidecar.get("path_length_m", LOOP_PATH_LENGTH_M))
+    return float(np.linalg.norm(positions[-1])) / length * 100.0
 
 
 def run_datasets(folder: Path, tracker_names: Sequence[str]) -> list[dict[str, Any]]:
@@ -1331,9 +1352,23 @@ def walk_verdicts(result: AccuracyResult) -> list[str]:
     for job in result.datasets.get("recordings", []):
         figures = job.get("trackers", {})
         ours = figures.get(default, {}).get("loop_closure_percent")
+        draws = job.get("walk_draws", {})
         for reference in WALK_TRACKERS:
             theirs = figures.get(reference, {}).get("loop_closure_percent")
             if ours is None or theirs is None:
+                continue
+            mine, other = draws.get(default), draws.get(reference)
+            if mine and other:
+                wins = sum(1 for a, b in zip(mine, other, strict=True) if a <= b)
+                verdict = "PASS" if np.mean(mine) <= np.mean(other) else "FAIL"
+                lines.append(
+                    f"- {verdict}: {job['recording']} ({job['grade']}, mean over {len(mine)} "
+                    f"timing draws) loop closes to {np.mean(mine):.2f} % with {default} "
+                    f"({min(mine):.2f}–{max(mine):.2f}), {np.mean(other):.2f} % with "
+                    f"{reference} ({min(other):.2f}–{max(other):.2f}); {default} closes "
+                    f"better in {wins} of {len(mine)}; the tables' draw: {ours:.2f} / "
+                    f"{theirs:.2f} %"
+                )
                 continue
             verdict = "PASS" if ours <= theirs else "FAIL"
             lines.append(
