@@ -236,3 +236,15 @@ def test_a_walks_verdict_at_browser_grade_weighs_every_timing_draw() -> None:
     assert "1.23 % with eskf (0.90–1.90)" in lines[1] and "better in 3 of 4" in lines[1]
     assert "the tables' draw: 1.90 / 1.20 %" in lines[1]
     assert lines[2].startswith("- FAIL: walk (browser, mean over 2")  # 1.5 against 1.25
+
+
+def test_bench_speed_runs_with_blas_on_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Measured as the server's tracker workers run: `bench speed` starts again with numpy's
+    BLAS on one thread unless every variable already says so."""
+    for name in cli.BLAS_THREAD_VARIABLES:
+        monkeypatch.setenv(name, "1")
+    assert not cli._blas_threads_left()
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert cli._blas_threads_left()
+    monkeypatch.setenv("OMP_NUM_THREADS", "4")
+    assert cli._blas_threads_left()

@@ -23,7 +23,7 @@ from phonepose.core.samples import Recording, Samples
 from phonepose.replay import replay
 
 # --- Speed ---
-SPEED_RUNS = 3  # best of
+SPEED_RUNS = 7  # best of (the machine's speed wanders by ±10 % between runs)
 SPEED_REQUIREMENT = 100_000.0  # samples/s, the default tracker on one core
 SPEED_SIMULATED_RATE_HZ = 1500.0  # Hz, when no BROAD file: all trajectories at this rate (~56k)
 LIVE_BATCH_SAMPLES = 6  # samples per phone batch live (60 Hz, 10 batches per second)
@@ -148,7 +148,11 @@ def speed(args: argparse.Namespace) -> int:
             + "\n"
         )
     else:
-        sys.stdout.write(f"phonepose bench speed: {description}, best of {SPEED_RUNS}\n\n")
+        threads = os.environ.get("OPENBLAS_NUM_THREADS", "as many as cores")
+        sys.stdout.write(
+            f"phonepose bench speed: {description}, best of {SPEED_RUNS}; numpy's BLAS threads: "
+            f"{threads} (the server's tracker workers: 1)\n\n"
+        )
         sys.stdout.write(
             text_table(
                 [

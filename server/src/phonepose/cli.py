@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import signal
 import sys
 from collections.abc import Iterator, Sequence
@@ -408,9 +409,23 @@ def _bench(args: argparse.Namespace) -> int:
         from phonepose import bench_lever_arm
 
         return bench_lever_arm.main(args)
+    if args.what == "speed" and _blas_threads_left():
+        # Measured as the server's tracker workers run it (``tracking``): numpy's BLAS on one
+        # thread. Its own threads spin between the small products and count as CPU time on
+        # the other core, which "per CPU second on one core" must not. The environment is read
+        # once, when numpy loads: the command starts again with it set.
+        environment = {**os.environ, **dict.fromkeys(BLAS_THREAD_VARIABLES, "1")}
+        os.execve(sys.executable, [sys.executable, *sys.argv], environment)
     from phonepose import bench
 
     return bench.main(args)
+
+
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _blas_threads_left() -> bool:
+    return any(os.environ.get(name) != "1" for name in BLAS_THREAD_VARIABLES)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -108,8 +108,13 @@ def chain(q0: Array, steps: Array) -> Array:
 def _cumulative(t: Array, values: Array) -> Array:
     """∫ values dt from t[0] along axis 0 (trapezoids), first entry zero."""
     dt = np.diff(t).reshape((-1,) + (1,) * (values.ndim - 1))
-    steps = 0.5 * (values[1:] + values[:-1]) * dt
-    return np.concatenate([np.zeros((1, *values.shape[1:])), np.cumsum(steps, axis=0)])
+    steps = values[1:] + values[:-1]  # in place from here on: the bases are large
+    steps *= 0.5
+    steps *= dt
+    out = np.empty(values.shape)
+    out[0] = 0.0
+    np.cumsum(steps, axis=0, out=out[1:])
+    return out
 
 
 def integrated_walk_covariance(a: Array, b: Array) -> Array:

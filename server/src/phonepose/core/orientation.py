@@ -437,7 +437,7 @@ def _os_bias_rows(
     It is applied from the handover on (see ``OrientationSettings``); before, VQF's own serves.
 
     The differences are numpy columns (the same operation on each element whatever the cut),
-    the sums a Python loop in row order, so the result does not depend on how blocks are cut."""
+    the sums sequential in row order, so the result does not depend on how blocks are cut."""
     tau, gate, length = settings.os_bias_tau, settings.os_bias_gate, settings.os_bias_window
     n = t.shape[0]
     if math.isnan(state.start):
@@ -463,9 +463,8 @@ def _os_bias_rows(
     disagreement[:, 0] -= two * (pw * x - px * w - py * z + pz * y)
     disagreement[:, 1] -= two * (pw * y - py * w - pz * x + px * z)
     disagreement[:, 2] -= two * (pw * z - pz * w - px * y + py * x)
-    usable = (previous_ok & valid & (t >= settled)).tolist()
-    windows = np.floor(t / length).tolist()
-    steps, times = disagreement.tolist(), dt.tolist()
+    usable = previous_ok & valid & (t >= settled)
+    windows = np.floor(t / length)
     bx, by, bz = state.bias
     elapsed, current, compared = state.elapsed, state.window, state.compared
     sx, sy, sz, st = state.pending
@@ -473,8 +472,14 @@ def _os_bias_rows(
     changes: list[tuple[int, float, float, float]] = [
         (0, bx, by, bz) if applied else (0, 0.0, 0.0, 0.0)
     ]
-    rows = zip(windows, usable, steps, times, strict=True)
-    for k, (window, ok, (ax, ay, az), step) in enumerate(rows):
+    # Runs of rows in one window; each run's usable rows are summed onto the window's sums
+    # in row order (a sequential accumulate, whatever the cut), and a window's reading is
+    # taken at the first row of the next.
+    edges = np.flatnonzero(np.diff(windows)) + 1
+    run_starts = [0, *edges.tolist()]
+    run_stops = [*edges.tolist(), n]
+    for k, stop in zip(run_starts, run_stops, strict=True):
+        window = float(windows[k])
         if window != current:
             compared += st
             if st > 0.0 and sx * sx + sy * sy + sz * sz <= (gate * st) * (gate * st):
@@ -493,8 +498,13 @@ def _os_bias_rows(
                 if applied:
                     changes.append((k, bx, by, bz))
             current, sx, sy, sz, st = window, 0.0, 0.0, 0.0, 0.0
-        if ok:
-            sx, sy, sz, st = sx + ax, sy + ay, sz + az, st + step
+        rows = np.flatnonzero(usable[k:stop]) + k
+        if rows.size:
+            sums = np.add.accumulate(
+                np.vstack([[sx, sy, sz, st], np.column_stack([disagreement[rows], dt[rows]])]),
+                axis=0,
+            )[-1]
+            sx, sy, sz, st = (float(v) for v in sums)
     state.bias, state.elapsed, state.window = (bx, by, bz), elapsed, current
     state.compared = compared
     state.pending, state.applied = (sx, sy, sz, st), applied
