@@ -21,6 +21,7 @@ from phonepose.core.move_smoother import (
 )
 from phonepose.core.quaternion import Array
 from phonepose.core.rest import _rolling_max
+from phonepose.core.trackers.strapdown import StrapdownTracker
 
 
 def test_chain_is_the_running_product() -> None:
@@ -214,4 +215,58 @@ def test_a_gap_in_the_move_widens_its_sigma_and_leaves_its_estimate() -> None:
         moves[1].displacement_covariance - moves[0].displacement_covariance,
         expected * np.eye(3),
         atol=1e-15,
+    )
+
+
+def test_an_uncalibrated_bias_under_a_turn_is_smoothed_again() -> None:
+    """A phone whose accelerometer reads 0.5 m/s² off sideways (no calibration), turned 180°
+    in place: the levelling takes the bias for a 3° tilt, the turn sets the two against each
+    other, and the linear model alone leaves a downward drift of ~10 cm. Smoothed again about
+    its first estimate, the move is the turn in place it was."""
+    from phonepose.core import families
+    from phonepose.replay import replay
+
+    member = families.draw("tremor", 179)
+    assert member.trajectory == "rotation_in_place"
+    phone = replace(sim.PhoneErrors.ideal(), accelerometer_bias=(0.5, 0.0, 0.0))
+    recording = families.simulate(member, phone=phone)
+    (segment,) = replay(recording, trackers.default_name()).segments
+    assert "unresolved" not in segment and segment["distance_m"] < 0.01
+    # The same samples through the first pass alone: the drift is there.
+    t = recording.samples.t
+    start_window = int(np.searchsorted(t, segment["start_s"] + t[0]))
+    end_start = int(np.searchsorted(t, segment["end_s"] + t[0]))
+    settings = replace(trackers.ESKF_UNCALIBRATED, rounding_step=0.0)
+
+    def smoothed(relinearise: bool) -> Array:
+        return smooth_move(
+            t,
+            recording.samples.gyroscope,
+            recording.samples.accelerometer,
+            _level_from(recording.samples.accelerometer[:start_window]),
+            start_window,
+            end_start,
+            replace(settings, relinearise=relinearise),
+        ).displacement
+
+    once, again = smoothed(False), smoothed(True)
+    assert once[2] < -0.05  # 11 cm down
+    assert abs(again[2]) < 0.01 and np.linalg.norm(again) < 0.03
+
+
+def _level_from(accelerometer: Array) -> Array:
+    """Device → world with the mean specific force up (heading as it comes)."""
+    from phonepose.core.attitude import level
+
+    return level(quat.IDENTITY, accelerometer.mean(axis=0))
+
+
+def test_the_default_takes_the_phones_own_bias_only_without_a_calibration() -> None:
+    bare = trackers.create(trackers.default_name())
+    fitted = trackers.create(trackers.default_name(), bias=np.array([0.01, 0.0, 0.0]))
+    assert isinstance(bare, StrapdownTracker) and isinstance(fitted, StrapdownTracker)
+    assert bare.settings.smoother == trackers.ESKF_UNCALIBRATED
+    assert fitted.settings.smoother == trackers.ESKF_SMOOTHER
+    assert bare.settings.smoother.accelerometer_bias_sigma > 10 * (
+        fitted.settings.smoother.accelerometer_bias_sigma
     )

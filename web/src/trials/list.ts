@@ -213,6 +213,10 @@ function foundText(meta: TrialMeta): string {
 async function importFiles(files: File[]): Promise<void> {
   if (files.length === 0) return;
   const first = files[0]!;
+  // Busy at once, before the files are read and bundled: a result shown until then would be the
+  // previous import's.
+  importResult.textContent = `importing ${files.map((file) => file.name).join(" + ")}…`;
+  importResult.dataset["state"] = "busy";
   const body: Blob =
     files.length === 1
       ? first
@@ -223,8 +227,6 @@ async function importFiles(files: File[]): Promise<void> {
   const parameters = new URLSearchParams({ filename: first.name });
   const name = element<HTMLInputElement>("import-name").value.trim();
   if (name) parameters.set("name", name);
-  importResult.textContent = `importing ${files.map((file) => file.name).join(" + ")}…`;
-  importResult.dataset["state"] = "busy";
   try {
     const meta = await getJson<TrialMeta>(`/api/trials/import?${parameters}`, {
       method: "POST",

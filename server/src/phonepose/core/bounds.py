@@ -61,9 +61,10 @@ class BoundSettings:
     # + (yaw_turn_error · θ_yaw · T)² per axis, θ the angle turned about horizontal and
     # vertical world axes (rad) over a move of T s. Fitted on seeds 0–99 of six families
     # (short rests, tremor, taps, rates, drops, fast) for 1σ 60–75 % and 2σ ≥ 90 % of every
-    # family and trajectory; without it the figure-8's moves were 3σ off. The scale 0.87 (0.9
-    # before the smoother weighed the sway and the gaps): 1σ 62–74 % per family on seeds 0–99.
-    smoother_scale: float = 0.87  # –
+    # family and trajectory; without it the figure-8's moves were 3σ off. The scale 0.84 (0.9
+    # before the smoother weighed the sway and the gaps and took an uncalibrated phone's bias):
+    # 1σ 64–76 %, 2σ 90–97 % per family on seeds 0–99.
+    smoother_scale: float = 0.84  # –
     tilt_turn_error: float = 0.003  # m / (rad · s²)
     yaw_turn_error: float = 0.0025  # m / (rad · s)
     # With a fitted accelerometer calibration turning leaks this share of it: most of what

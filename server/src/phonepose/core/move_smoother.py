@@ -70,6 +70,13 @@ class SmootherSettings:
     sway_sigma: float = 0.0013  # m, per axis, the hand's sway about a rest's position
     sway_band: tuple[float, float] = (0.1, 1.0)  # Hz, where the sway's (flat) spectrum lies
     pin_spacing: float = 0.1  # s, between the positions pinned in a rest window
+    relinearise: bool = False  # smooth again about the first pass's estimate when it is large
+    relinearise_bias: float = 0.1  # m/s², an accelerometer bias beyond this
+    relinearise_tilt: float = 0.02  # rad, a start tilt beyond this
+    # s, a longer move is not smoothed again: a hand's moves last seconds, and one of tens of
+    # seconds is beyond the bounds' reach whatever a second pass finds (its cost, twice the
+    # smoothing, went to moves nobody measures: BROAD's half-minute waves).
+    relinearise_longest: float = 10.0
     gap_jerk: float = 0.0  # m/s^2.5, white jerk density of a hand's move, across a gap
     gap_factor: float = 2.0  # –, an interval this many times the median one is a gap
     sway_scales: tuple[float, ...] = (1.0,)  # × sway_sigma: the levels the rests choose from
@@ -174,7 +181,54 @@ def smooth_move(
     end_start: int,
     settings: SmootherSettings,
 ) -> SmoothedMove:
-    """Smooth one move.
+    """Smooth one move (arguments as :func:`_smooth_once`).
+
+    The model is linear in its errors. When the first pass finds an accelerometer bias or a
+    tilt beyond ``relinearise_bias`` / ``relinearise_tilt`` (an uncalibrated phone's: the
+    levelling took a bias of tenths of m/s² for a tilt of degrees, and a turn sets the two
+    against each other, second order, downward), the samples are corrected by what it found
+    and smoothed again about that estimate, its prior still centred on no error (moves of up to
+    ``relinearise_longest`` s)."""
+    move, theta = _smooth_once(
+        t, gyroscope, accelerometer, start_orientation, start_window, end_start, settings, None
+    )
+    s = settings
+    duration = float(t[end_start] - t[start_window - 1])
+    if not (
+        s.relinearise
+        and duration <= s.relinearise_longest
+        and (
+            float(np.max(np.abs(theta[15:18]))) > s.relinearise_bias
+            or float(np.max(np.abs(theta[:2]))) > s.relinearise_tilt
+        )
+    ):
+        return move
+    matrix = theta[6:15].reshape(3, 3)
+    gyroscope = gyroscope - theta[3:6] - gyroscope @ matrix.T
+    accelerometer = accelerometer - theta[15:18] - accelerometer * theta[18:21]
+    start_orientation = quat.normalize(
+        quat.multiply(quat.from_rotation_vector(theta[:3]), start_orientation)
+    )
+    mean = -theta
+    mean[21:] = 0.0  # the velocity at the start is integrated from zero again: not a residual
+    again, _ = _smooth_once(
+        t, gyroscope, accelerometer, start_orientation, start_window, end_start, settings, mean
+    )
+    return again
+
+
+def _smooth_once(
+    t: Array,
+    gyroscope: Array,
+    accelerometer: Array,
+    start_orientation: Array,
+    start_window: int,
+    end_start: int,
+    settings: SmootherSettings,
+    prior_mean: Array | None,
+) -> tuple[SmoothedMove, Array]:
+    """Smooth one move once, about ``prior_mean`` of the parameters (None: zero); the move
+    and the most probable sway level's posterior mean of the parameters.
 
     ``t`` (n,) s; ``gyroscope`` (n, 3) rad/s, device frame, less the rest estimate of its bias;
     ``accelerometer`` (n, 3) m/s², calibrated, device frame; ``start_orientation`` device →
@@ -237,6 +291,8 @@ def smooth_move(
     m = contrasts.shape[0]
     h = np.einsum("fk,kip->fip", contrasts, p_basis[pins]).reshape(3 * m, -1)
     y = (contrasts @ position[pins]).reshape(-1)
+    centre = np.zeros(h.shape[1]) if prior_mean is None else prior_mean
+    y = y - h @ centre  # the observations less what the prior's mean explains
     lag = tp[:, None] - tp[None, :]
     unit_sway = np.where(same, sway_covariance(lag, 1.0, s.sway_band), 0.0)
 
@@ -282,7 +338,7 @@ def smooth_move(
             return noise_solve(b) - scaled @ np.linalg.solve(core, scaled.T @ b)
 
         weights = solve(y[:, None])[:, 0]
-        theta = prior * (h.T @ weights)  # posterior mean of the parameters
+        theta = centre + prior * (h.T @ weights)  # posterior mean of the parameters
         toward = (weights.reshape(m, 3).T @ contrasts).T  # (K, 3)
         # The rests' positions: the pins corrected, less the sway estimated there (X̂ + Ŝ at
         # the pins is Cov(X + S) · toward).
@@ -357,7 +413,7 @@ def smooth_move(
     epsilon = attitude @ theta[:15]
     orientation = quat.normalize(quat.multiply(quat.from_rotation_vector(epsilon), q))
 
-    return SmoothedMove(
+    move = SmoothedMove(
         orientation=orientation,
         velocity=velocity,
         position=position,
@@ -367,3 +423,4 @@ def smooth_move(
         sway_scale=s.sway_scales[chosen],
         sway_level=level_rms,
     )
+    return move, theta

@@ -29,11 +29,17 @@ def _seed(gain: Array, bias: Array, sample_time: float) -> Tracker:
 
 
 def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
+    # The smoother a tracker takes when no calibration was fitted (if it has one of its own).
+    uncalibrated_smoother = options.pop("uncalibrated_smoother", None)
+    assert uncalibrated_smoother is None or isinstance(uncalibrated_smoother, SmootherSettings)
+
     def factory(gain: Array, bias: Array, sample_time: float) -> Tracker:
         settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
         calibrated = not (np.array_equal(gain, np.eye(3)) and not np.any(bias))
         if settings.bounds is not None and calibrated:
             settings = replace(settings, bounds=settings.bounds.calibrated())
+        if uncalibrated_smoother is not None and not calibrated:
+            settings = replace(settings, smoother=uncalibrated_smoother)
         if sample_time != settings.vqf.sample_time:
             settings = replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
         return StrapdownTracker(settings, name=name, version=version)
@@ -63,7 +69,14 @@ ESKF_SMOOTHER = SmootherSettings(
     gap_jerk=1.0,
     sway_scales=SWAY_LEVELS,
     sway_log_prior=(0.0,) * len(SWAY_LEVELS),
+    relinearise=True,
 )
+# With no fitted calibration the accelerometer's bias is the phone's own, tenths of m/s², and
+# the levelling takes it for a tilt of degrees: the priors say so (0.3 m/s², 0.035 rad), and a
+# move whose first pass finds more than 0.1 m/s² or 0.02 rad is smoothed again about it. Seeds
+# 0–99 of six families (no calibration): median move error 1.00 → 0.85 cm, p90 14.1 → 6.3 cm;
+# a rotation in place of a phone with a 0.5 m/s² bias came out 12 cm off, now held.
+ESKF_UNCALIBRATED = replace(ESKF_SMOOTHER, accelerometer_bias_sigma=0.3, tilt_sigma=0.035)
 
 # A foot's swing turns the sensor by 10 rad/s and shakes it by 40 m/s²: the gyro's scale and
 # the accelerometer's gain count there as they never do in a hand's move, and a stance's
@@ -99,11 +112,12 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
-            version="eskf-10",
+            version="eskf-11",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
             smoother=ESKF_SMOOTHER,
+            uncalibrated_smoother=ESKF_UNCALIBRATED,
             bounds=BoundSettings(),
             end_rest=0.3,
             # Hand-held rests of half a second keep a window: 0.08 s trimmed at each end, not
