@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phonepose import bench, bench_speed, cli
+from phonepose import bench, bench_speed, cli, tracking
 from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
 from phonepose.core.samples import Recording, Samples, Truth
@@ -241,7 +241,7 @@ def test_a_walks_verdict_at_browser_grade_weighs_every_timing_draw() -> None:
 def test_bench_speed_runs_with_blas_on_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
     """Measured as the server's tracker workers run: `bench speed` starts again with numpy's
     BLAS on one thread unless every variable already says so."""
-    for name in cli.BLAS_THREAD_VARIABLES:
+    for name in tracking.BLAS_THREAD_VARIABLES:
         monkeypatch.setenv(name, "1")
     assert not cli._blas_threads_left()
     monkeypatch.delenv("OMP_NUM_THREADS")

@@ -700,9 +700,8 @@ def _is_calibration_recording(path: Path) -> bool:
 def dataset_job(path_text: str, grade: str, tracker_names: Sequence[str]) -> dict[str, Any]:
     """One recording at one grade: every tracker that can run on it (or the calibration)."""
     path = Path(path_text)
-    recording = read_csv(path.read_bytes())
-    if grade == "browser":
-        recording = browser_grade(recording)
+    raw = read_csv(path.read_bytes())
+    recording = browser_grade(raw) if grade == "browser" else raw
     sidecar = _sidecar(path)
     out: dict[str, Any] = {
         "recording": path.stem,
@@ -725,14 +724,15 @@ def dataset_job(path_text: str, grade: str, tracker_names: Sequence[str]) -> dic
             per_tracker[name] = {"error": str(error)}
     out["trackers"] = per_tracker
     if grade == "browser" and sidecar.get("loop_closed"):
-        raw = read_csv(path.read_bytes())
+        # The first draw is the tables' own, already run above.
+        draws = [browser_grade(raw, seed=BROWSER_SEED + k) for k in range(1, WALK_DRAWS)]
         out["walk_draws"] = {
             name: [
-                _loop_closure(browser_grade(raw, seed=BROWSER_SEED + k), sidecar, name)
-                for k in range(WALK_DRAWS)
+                per_tracker[name]["loop_closure_percent"],
+                *(_loop_closure(draw, sidecar, name) for draw in draws),
             ]
             for name in (trackers.default_name(), *WALK_TRACKERS)
-            if name in tracker_names
+            if "loop_closure_percent" in per_tracker.get(name, {})
         }
     return out
 

@@ -183,11 +183,7 @@ def evaluate(recording: Recording, source: str, seed: int | None) -> list[Trial]
         measured = [segment for segment in result.segments if "unresolved" not in segment]
         unresolved = len(result.segments) - len(measured)
         errors, sigmas = _measured_only(recording, measured, positions, truth_sf)
-        sigma_ok = name != default or all(
-            segment.get("displacement_sigma_m") is not None
-            and all(math.isfinite(v) and v > 0 for v in segment["displacement_sigma_m"])
-            for segment in result.segments
-        )
+        sigma_ok = name != default or _sigmas_ok(result.segments)
         rests, lost = (
             (0, 0)
             if name == "seed"
@@ -215,6 +211,15 @@ def evaluate(recording: Recording, source: str, seed: int | None) -> list[Trial]
             )
         )
     return out
+
+
+def _sigmas_ok(segments: Sequence[dict[str, Any]]) -> bool:
+    """Every segment reports a σ per axis, each finite and positive."""
+    return all(
+        segment.get("displacement_sigma_m") is not None
+        and all(math.isfinite(v) and v > 0 for v in segment["displacement_sigma_m"])
+        for segment in segments
+    )
 
 
 def _measured_only(
@@ -266,11 +271,7 @@ def coverage_job(family: str, seed: int) -> list[Trial]:
             unresolved=len(result.segments) - len(measured),
             rests=0,
             rests_lost=0,
-            sigma_ok=all(
-                segment.get("displacement_sigma_m") is not None
-                and all(math.isfinite(v) and v > 0 for v in segment["displacement_sigma_m"])
-                for segment in result.segments
-            ),
+            sigma_ok=_sigmas_ok(result.segments),
             coverage_only=True,
         )
     ]

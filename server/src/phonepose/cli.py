@@ -414,6 +414,8 @@ def _bench(args: argparse.Namespace) -> int:
         # thread. Its own threads spin between the small products and count as CPU time on
         # the other core, which "per CPU second on one core" must not. The environment is read
         # once, when numpy loads: the command starts again with it set.
+        from phonepose.tracking import BLAS_THREAD_VARIABLES
+
         environment = {**os.environ, **dict.fromkeys(BLAS_THREAD_VARIABLES, "1")}
         os.execve(sys.executable, [sys.executable, *sys.argv], environment)
     from phonepose import bench
@@ -421,10 +423,9 @@ def _bench(args: argparse.Namespace) -> int:
     return bench.main(args)
 
 
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
 def _blas_threads_left() -> bool:
+    from phonepose.tracking import BLAS_THREAD_VARIABLES
+
     return any(os.environ.get(name) != "1" for name in BLAS_THREAD_VARIABLES)
 
 

@@ -648,15 +648,17 @@ def _answer(trials: dict[str, TrialTracking], request: Any) -> Any:
         return (number, _FAILED, f"{type(error).__name__}: {error}")
 
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 @contextlib.contextmanager
 def _single_threaded_blas() -> Iterator[None]:
     """A worker's numpy does its small matrix products on one thread: BLAS's own threads,
     one per core in every worker, spin while they wait and took whole milliseconds of CPU
     from the other processes at every move's smoothing (the environment is read once, when
     the worker's numpy loads; the server's own is left as it was)."""
-    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-    saved = {name: os.environ.get(name) for name in names}
-    for name in names:
+    saved = {name: os.environ.get(name) for name in BLAS_THREAD_VARIABLES}
+    for name in BLAS_THREAD_VARIABLES:
         os.environ.setdefault(name, "1")
     try:
         yield

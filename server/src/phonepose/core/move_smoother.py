@@ -93,7 +93,6 @@ class SmoothedMove:
     displacement_covariance: Array  # (3, 3) m²
     sway_scale: float  # × sway_sigma, the level the rests chose
     sway_level: float  # × sway_sigma, the levels' RMS weighed by how probable each is
-    misfit: float  # yᵀ S⁻¹ y per degree of freedom: 1 when the rests are as the model expects
 
 
 # One sway level's conditioning: sway and latent covariances at the pins, M⁻¹, M⁻¹h, the
@@ -324,9 +323,9 @@ def _smooth_once(
     delta_c = np.einsum("k,kip->ip", mean_weights, p_basis[pins])  # (3, p)
     cross_theta = (delta_c * prior) @ h.T  # (3, 3m)
 
-    def posterior(level: _Level) -> tuple[Array, Array, Array, Array, float]:
+    def posterior(level: _Level) -> tuple[Array, Array, Array, Array]:
         """Given the rests, under one sway level: the parameters' mean, the weights carried
-        back onto the pins, the displacement, its covariance and the misfit."""
+        back onto the pins, the displacement and its covariance."""
         sway, latent, m_inverse, scaled, core, _ = level
 
         def noise_solve(b: Array) -> Array:
@@ -364,7 +363,7 @@ def _smooth_once(
             + cross_g @ gain_g
         )
         covariance = 0.5 * (covariance + covariance.T)
-        return theta, toward, displacement, covariance, float(y @ weights) / max(y.shape[0], 1)
+        return theta, toward, displacement, covariance
 
     # The hand's sway is the rests' own: each level allowed is weighed by its prior and by how
     # well it explains the two windows. The displacement and its covariance are the levels'
@@ -419,7 +418,6 @@ def _smooth_once(
         position=position,
         displacement=position[last] - position[first],
         displacement_covariance=covariance,
-        misfit=solved[chosen][4],
         sway_scale=s.sway_scales[chosen],
         sway_level=level_rms,
     )
