@@ -13,6 +13,7 @@ import pytest
 from phonepose import bench, bench_speed, cli, tracking
 from phonepose.core import quaternion as quat
 from phonepose.core import simulate as sim
+from phonepose.core import trackers
 from phonepose.core.samples import Recording, Samples, Truth
 
 
@@ -248,3 +249,33 @@ def test_bench_speed_runs_with_blas_on_one_thread(monkeypatch: pytest.MonkeyPatc
     assert cli._blas_threads_left()
     monkeypatch.setenv("OMP_NUM_THREADS", "4")
     assert cli._blas_threads_left()
+
+
+def test_the_targets_are_judged_on_the_further_seeds_beside_the_shown_ones() -> None:
+    # 1 m line: ten shown phones at 1 cm; thirty further ones at 6 cm (beyond the 5 cm p90).
+    default = trackers.default_name()
+
+    def case(seed: int, endpoint: float) -> bench.Case:
+        return bench.Case(
+            "line_1m",
+            default,
+            bench.REQUIREMENT_CALIBRATION,
+            seed,
+            endpoint,
+            0.001,
+            (1.0, 1.0),
+            (bench.MoveCheck(0.001, 0.01),),
+            0,
+        )
+
+    shown = [case(s, 0.01) for s in range(10)]
+    further = [case(s, 0.06) for s in bench.judged_seeds(range(10))]
+    assert len(further) == (bench.JUDGED_FACTOR - 1) * 10 and further[0].seed == 10
+    rows = {
+        r["requirement"].split(" ≤")[0]: r
+        for r in bench._requirements([*shown, *further], shown, default)
+    }
+    p90 = rows["1 m endpoint p90"]
+    assert p90["shown"] == pytest.approx(1.0) and p90["value"] == pytest.approx(6.0)
+    assert p90["seeds"] == 10 * bench.JUDGED_FACTOR and p90["pass"] is False
+    assert bench._requirements(shown, shown, default)[4]["pass"] is True

@@ -94,6 +94,11 @@ CM = 100.0  # cm per m
 PERCENTILE_HIGH = 90.0  # the "p90" of the endpoint error
 COVERAGE_TARGET_1SIGMA = (0.60, 0.75)  # fraction of moves within 1σ (a Gaussian gives 0.68)
 COVERAGE_TARGET_2SIGMA = 0.90  # at least this within 2σ (a Gaussian gives 0.95)
+# The targets are judged on this many times the seeds: the default tracker, six-face, runs
+# alone on the seeds after the shown ones too. A p90 of 100 phones wanders by ±0.3 cm with
+# the draw (1 m line, ten sets of 100: 4.1–5.1 cm about 4.7), so one set of 100 passed or
+# failed by luck; 400 narrow it to ±0.15 cm. The tables show the 100.
+JUDGED_FACTOR = 4
 
 # --- Real recordings ---
 BROWSER_RATE_HZ = 60.0  # Hz, a browser's devicemotion rate
@@ -938,33 +943,62 @@ class AccuracyResult:
     orientation: dict[str, Any] = field(default_factory=dict)
 
 
+def judged_seeds(seeds: Sequence[int]) -> list[int]:
+    """The further seeds the targets are judged on besides ``seeds``: after the last of them."""
+    if not seeds:
+        return []
+    return list(range(max(seeds) + 1, max(seeds) + 1 + (JUDGED_FACTOR - 1) * len(seeds)))
+
+
 def _requirements(
-    simulated: dict[str, dict[str, dict[str, dict[str, Any]]]],
-    coverage_all: dict[str, dict[str, dict[str, Any]]],
-    default: str,
+    judged: Sequence[Case], shown: Sequence[Case], default: str
 ) -> list[dict[str, Any]]:
+    """Each target on the ``judged`` cases (the default tracker, six-face, on every seed
+    judged), with its figure on the ``shown`` seeds beside it."""
+
+    def figures(cases: Sequence[Case], trajectory: str) -> dict[str, Any]:
+        group = [
+            c
+            for c in cases
+            if c.trajectory == trajectory
+            and c.tracker == default
+            and c.calibration == REQUIREMENT_CALIBRATION
+        ]
+        return summarise(group) if group else {}
+
+    trials = sorted({c.seed for c in judged})
     out: list[dict[str, Any]] = []
     for label, trajectory, key, limit, unit in REQUIREMENTS:
-        figures = simulated.get(trajectory, {}).get(REQUIREMENT_CALIBRATION, {}).get(default)
-        value = None if figures is None else figures.get(key)
-        passed = value is not None and value <= limit
+        value = figures(judged, trajectory).get(key)
         out.append(
             {
                 "requirement": f"{label} ≤ {limit:g} {unit}",
                 "value": value,
+                "shown": figures(shown, trajectory).get(key),
+                "seeds": len(trials),
                 "unit": unit,
                 "limit": limit,
-                "pass": passed,
+                "pass": value is not None and value <= limit,
             }
         )
-    coverage = coverage_all.get(REQUIREMENT_CALIBRATION, {}).get(default)
-    if coverage is not None:
+    mine = [c for c in judged if c.tracker == default and c.calibration == REQUIREMENT_CALIBRATION]
+    if mine:
+        coverage = summarise(mine)["coverage"]
+        seen = summarise(
+            [c for c in shown if c.tracker == default and c.calibration == REQUIREMENT_CALIBRATION]
+        )["coverage"]
         one, two = coverage["within_1sigma"], coverage["within_2sigma"]
         low, high = COVERAGE_TARGET_1SIGMA
+
+        def percent(value: float | None) -> float | None:
+            return None if value is None else 100.0 * value
+
         out.append(
             {
                 "requirement": f"moves within 1σ in {100 * low:.0f}–{100 * high:.0f} %",
-                "value": None if one is None else 100.0 * one,
+                "value": percent(one),
+                "shown": percent(seen["within_1sigma"]),
+                "seeds": len(trials),
                 "unit": "%",
                 "limit": [100 * low, 100 * high],
                 "pass": one is not None and low <= one <= high,
@@ -973,7 +1007,9 @@ def _requirements(
         out.append(
             {
                 "requirement": f"moves within 2σ ≥ {100 * COVERAGE_TARGET_2SIGMA:.0f} %",
-                "value": None if two is None else 100.0 * two,
+                "value": percent(two),
+                "shown": percent(seen["within_2sigma"]),
+                "seeds": len(trials),
                 "unit": "%",
                 "limit": 100 * COVERAGE_TARGET_2SIGMA,
                 "pass": two is not None and two >= COVERAGE_TARGET_2SIGMA,
@@ -997,6 +1033,13 @@ def run_accuracy(
     cases = _run_seeds(seeds, trajectories, combinations, hand_rests=True)
     log.info(
         "simulated Monte-Carlo: %d replays in %.1f s", len(cases), time.perf_counter() - started
+    )
+    started = time.perf_counter()
+    further = _run_seeds(
+        judged_seeds(seeds), trajectories, [(default, REQUIREMENT_CALIBRATION)], hand_rests=True
+    )
+    log.info(
+        "targets' further seeds: %d replays in %.1f s", len(further), time.perf_counter() - started
     )
     simulated: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
     for (trajectory, calibration, tracker), group in _group(
@@ -1049,7 +1092,7 @@ def run_accuracy(
         combinations=[list(c) for c in combinations],
         simulated=simulated,
         coverage_all=coverage_all,
-        requirements=_requirements(simulated, coverage_all, default),
+        requirements=_requirements([*cases, *further], cases, default),
         thesis=thesis,
         window_investigation=windows,
     )
@@ -1381,11 +1424,13 @@ def walk_verdicts(result: AccuracyResult) -> list[str]:
 def _verdict_lines(result: AccuracyResult) -> list[str]:
     lines = []
     for r in result.requirements:
-        value = r["value"]
-        shown = "–" if value is None else f"{value:.2f} {r['unit']}"
+        value, seen = r["value"], r.get("shown")
+        judged = "–" if value is None else f"{value:.2f} {r['unit']}"
+        beside = "" if seen is None else f" ({seen:.2f} on the {len(result.seeds)} shown)"
         lines.append(
             f"{'PASS' if r['pass'] else 'FAIL'}  {result.default_tracker}, "
-            f"{REQUIREMENT_CALIBRATION}: {r['requirement']}: {shown}"
+            f"{REQUIREMENT_CALIBRATION}: {r['requirement']}: {judged} over "
+            f"{r.get('seeds', len(result.seeds))} seeds{beside}"
         )
     return lines
 

@@ -8,7 +8,9 @@ What it judges (issue "trustworthy on any motion"):
 - honest σ: of the moves measured, 60–75 % within 1σ and ≥ 90 % within 2σ; every σ finite and
   positive. A share of ~115 moves (100 trials) has a standard error of 4 points, half the
   band's width: coverage is judged on ``COVERAGE_FACTOR`` × as many trials of each family (the
-  default tracker alone on the further seeds), 2 points;
+  default tracker alone on the further seeds). The moves of one trial share a phone and its
+  draws, so the shares wander more than moves counted apart would: the dropped bursts' 1σ
+  over four sets of 400 trials was 66, 77, 70 and 67 %; over 1,000 trials, ±2 points;
 - rests: no true rest of ``LOST_REST_S`` s or more without a rest flag of the tracker in it;
 - orientation: the live estimate's tilt RMS at most ``TILT_RATIO`` × VQF online's, the stored
   run's at most ``TILT_RATIO`` × offline VQF's (on the same samples).
@@ -57,7 +59,7 @@ TILT_RATIO = 1.1  # –, tilt RMS against VQF's
 COVERAGE_1SIGMA = bench.COVERAGE_TARGET_1SIGMA
 COVERAGE_2SIGMA = bench.COVERAGE_TARGET_2SIGMA
 WORKERS = bench.WORKERS
-COVERAGE_FACTOR = 4  # –, coverage is judged on this many times the seeds (default only)
+COVERAGE_FACTOR = 10  # –, coverage is judged on this many times the seeds (default only)
 
 
 @dataclass(frozen=True)
