@@ -194,10 +194,21 @@ def test_a_gap_in_the_move_widens_its_sigma_and_leaves_its_estimate() -> None:
     middle = 0.5 * float(t[after] + t[after - 1]) - float(t[first])
     duration = float(t[last] - t[first])
     expected = g**3 / 12.0 * (middle * (duration - middle) / duration) ** 2
-    assert abs(gap_variance(tau, first, last, settings) - expected) < 1e-12
-    assert gap_variance(tau, first, last, SmootherSettings(rounding_step=0.0)) == 0.0
+    np.testing.assert_allclose(gap_variance(tau, first, last, settings), expected, atol=1e-12)
+    assert not np.any(gap_variance(tau, first, last, SmootherSettings(rounding_step=0.0)))
     uniform = np.arange(0.0, 6.0, 1 / 60)
-    assert gap_variance(uniform, first, last, settings) == 0.0
+    assert not np.any(gap_variance(uniform, first, last, settings))
+    # Where the hand's acceleration bends across the gap (a = c τ² on x, a'' = 2c), the linear
+    # bridge is a'' g³ / 12 off in velocity: its square is added on that axis alone.
+    bending = np.zeros((t.shape[0], 3))
+    bending[:, 0] = 3.0 * (tau - tau[after]) ** 2
+    curved = replace(settings, gap_curvature=1.0, gap_reach=0.2)
+    lever = (middle * (duration - middle) / duration) ** 2
+    np.testing.assert_allclose(
+        gap_variance(tau, first, last, curved, bending),
+        expected + np.array([(6.0 * g**3 / 12.0) ** 2 * lever, 0.0, 0.0]),
+        rtol=1e-9,
+    )
     moves = [
         smooth_move(
             t,

@@ -63,10 +63,12 @@ class BoundSettings:
     # (short rests, tremor, taps, rates, drops, fast) for 1σ 60–75 % and 2σ ≥ 90 % of every
     # family and trajectory; without it the figure-8's moves were 3σ off. The scale 0.84 (0.9
     # before the smoother weighed the sway and the gaps and took an uncalibrated phone's bias):
-    # 1σ 64–76 %, 2σ 90–97 % per family on seeds 0–99.
+    # 1σ 64–76 %, 2σ 90–97 % per family on seeds 0–99. The yaw term 0.002 (was 0.0025): the
+    # fast family's turns of 6 rad/s were covered 76 % within 1σ on seeds 0–399, 72 % now
+    # (with the gaps' curvature term); the other families move by less than a point.
     smoother_scale: float = 0.84  # –
     tilt_turn_error: float = 0.003  # m / (rad · s²)
-    yaw_turn_error: float = 0.0025  # m / (rad · s)
+    yaw_turn_error: float = 0.002  # m / (rad · s)
     # With a fitted accelerometer calibration turning leaks this share of it: most of what
     # turning adds is the accelerometer's gain and cross-axis error, seen as gravity moves
     # across its axes (six-face fits on seeds 0–39: 80 % within 1σ with the full share, 74 %

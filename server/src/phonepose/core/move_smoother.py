@@ -79,6 +79,11 @@ class SmootherSettings:
     relinearise_longest: float = 10.0
     gap_jerk: float = 0.0  # m/s^2.5, white jerk density of a hand's move, across a gap
     gap_factor: float = 2.0  # –, an interval this many times the median one is a gap
+    # –, × the velocity error a linear bridge leaves across a gap where the hand's acceleration
+    # bends: a'' g³/12, a'' the curvature of the world acceleration fitted within gap_reach s
+    # on both sides (0: the jerk's term alone)
+    gap_curvature: float = 0.0
+    gap_reach: float = 0.2  # s
     sway_scales: tuple[float, ...] = (1.0,)  # × sway_sigma: the levels the rests choose from
     sway_log_prior: tuple[float, ...] = (0.0,)  # log prior weight of each level
     rounding_step: float = ROUNDING_STEP  # m/s², 0 for a recording that is not rounded
@@ -143,21 +148,44 @@ def sway_covariance(lag: Array, sigma: float, band: tuple[float, float]) -> Arra
     return np.asarray(sigma**2 * np.where(x > 0.0, ratio, 1.0))
 
 
-def gap_variance(tau: Array, first: int, last: int, settings: SmootherSettings) -> float:
-    """Variance per axis (m²) the gaps in the move (dropped bursts) add to its displacement.
+def gap_variance(
+    tau: Array,
+    first: int,
+    last: int,
+    settings: SmootherSettings,
+    acceleration: Array | None = None,
+) -> Array:
+    """Variance per axis (m², (3,)) the gaps in the move (dropped bursts) add to its
+    displacement.
 
     Across a gap the integration takes the acceleration as linear and the hand's is not: a
-    velocity step of variance gap_jerk² · g³ / 12 (white jerk, bridged over g s). With the
+    velocity step of variance gap_jerk² · g³ / 12 (white jerk, bridged over g s), and, where
+    the acceleration (world, (n, 3)) bends with curvature a'' near the gap, one of
+    (gap_curvature · a'' g³ / 12)² more: a second-long push at 5 m/s² that loses a quarter of
+    a second is 0.2 m/s off after it, a slow move losing the same a few mm/s. With the
     velocity pinned at both rests, a step at t within a move of T s shifts the displacement
     by up to step · t (T − t) / T: that is what is added, without moving the estimate."""
     steps = np.diff(tau[first : last + 1])
-    if settings.gap_jerk <= 0.0 or steps.size == 0:
-        return 0.0
+    out = np.zeros(3)
+    if steps.size == 0 or (settings.gap_jerk <= 0.0 and settings.gap_curvature <= 0.0):
+        return out
     wide = np.flatnonzero(steps > settings.gap_factor * float(np.median(steps)))
     duration = float(tau[last] - tau[first])
-    middle = 0.5 * (tau[first + wide] + tau[first + wide + 1]) - tau[first]
-    lever = middle * (duration - middle) / duration
-    return float(np.sum(settings.gap_jerk**2 * steps[wide] ** 3 / 12.0 * lever**2))
+    for k in wide:
+        start, stop = float(tau[first + k]), float(tau[first + k + 1])
+        g = stop - start
+        middle = 0.5 * (start + stop) - float(tau[first])
+        lever = middle * (duration - middle) / duration
+        step = np.full(3, settings.gap_jerk**2 * g**3 / 12.0)
+        if settings.gap_curvature > 0.0 and acceleration is not None:
+            reach = settings.gap_reach
+            near = np.flatnonzero((tau >= start - reach) & (tau <= stop + reach))
+            if near.size >= 4:
+                centre = 0.5 * (start + stop)
+                bend = 2.0 * np.polyfit(tau[near] - centre, acceleration[near], 2)[0]
+                step = step + (settings.gap_curvature * bend * g**3 / 12.0) ** 2
+        out += step * lever**2
+    return out
 
 
 def _pins(tau: Array, start: int, stop: int, spacing: float) -> Array:
@@ -385,7 +413,7 @@ def _smooth_once(
         ],
         axis=0,
     )
-    covariance = covariance + np.eye(3) * gap_variance(tau, first, last, s)
+    covariance = covariance + np.diag(gap_variance(tau, first, last, s, acceleration))
     level_rms = float(np.sqrt(weights_kept @ np.asarray(s.sway_scales)[kept] ** 2))
 
     # Posterior means of W and X at every sample. With c_k the weights carried back onto the

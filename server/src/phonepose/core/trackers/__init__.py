@@ -60,13 +60,17 @@ HAND_RESTS = RestSettings(
 # rests (a flat prior), and a gap in the samples (a dropped burst) widens the σ as a jerk of
 # 1 m/s^2.5 across it would: the moves with a gap of 0.1 s or more were covered as the others
 # (seeds 0–99 of six families: 64 / 93 % within 1σ / 2σ, against 63 / 90 % before). With the
-# bounds' scale 0.87, tremor 59 / 89 → 63 / 91 %, dropped bursts 62 / 88 → 62 / 91 %.
+# bounds' scale 0.87, tremor 59 / 89 → 63 / 91 %, dropped bursts 62 / 88 → 62 / 91 %. Where
+# the acceleration bends across the gap, twice the velocity error a linear bridge leaves
+# (a'' g³/12) is added too: a fast push that loses a quarter of a second was 8σ off (seeds
+# 0–399 of the fast family, with the bounds' yaw term 0.002: 71.0 / 90.9 → 72.3 / 91.7 %).
 SWAY_LEVELS = (0.7, 1.0, 1.4, 2.0, 2.8)
 # A white acceleration error of 0.0085 m/s²/√Hz besides the rounding's (generic 0.0045: the
 # sensor's noise) keeps the 1σ honest over every simulated move (tuned on seeds 0–99).
 ESKF_SMOOTHER = SmootherSettings(
     noise_density=0.0085,
     gap_jerk=1.0,
+    gap_curvature=2.0,
     sway_scales=SWAY_LEVELS,
     sway_log_prior=(0.0,) * len(SWAY_LEVELS),
     relinearise=True,
@@ -112,7 +116,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
         "tilt anchored by the phone OS's orientation when the samples carry it",
         _strapdown(
             "eskf",
-            version="eskf-11",
+            version="eskf-12",
             orientation="vqf",
             correction="error_state",
             rest=HAND_RESTS,
