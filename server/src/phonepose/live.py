@@ -1148,6 +1148,7 @@ def _spec(
         tracker_name=tracker_name,
         gain=None if calibration is None else calibration.gain.tolist(),
         bias=None if calibration is None else calibration.bias.tolist(),
+        calibration_method=None if calibration is None else calibration.method,
         truth=truth,
     )
 

@@ -161,6 +161,7 @@ def replay(
             gain=None if calibration is None else calibration.gain,
             bias=None if calibration is None else calibration.bias,
             sample_time=sample_time_for(recording.samples.t),
+            calibration_method=None if calibration is None else calibration.method,
         ),
         None if lever_arm is None else np.asarray(lever_arm, dtype=np.float64),
     )

@@ -105,6 +105,7 @@ class TrialSpec:
     tracker_name: str
     gain: list[list[float]] | None = None
     bias: list[float] | None = None
+    calibration_method: str | None = None  # how gain and bias were fitted ("four-pose", …)
     truth: dict[str, Any] | None = None
     # m, device frame: the accelerometer's offset from the reference point (core.lever_arm);
     # None: no fit, the poses are of the sensor as before
@@ -160,6 +161,7 @@ class TrialTracking:
                 spec.tracker_name,
                 gain=None if spec.gain is None else np.asarray(spec.gain, dtype=np.float64),
                 bias=None if spec.bias is None else np.asarray(spec.bias, dtype=np.float64),
+                calibration_method=spec.calibration_method,
             ),
             None if spec.lever_arm is None else np.asarray(spec.lever_arm, dtype=np.float64),
         )

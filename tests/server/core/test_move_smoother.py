@@ -281,3 +281,34 @@ def test_the_default_takes_the_phones_own_bias_only_without_a_calibration() -> N
     assert bare.settings.smoother.accelerometer_bias_sigma > 10 * (
         fitted.settings.smoother.accelerometer_bias_sigma
     )
+
+
+def test_a_four_pose_fit_takes_priors_as_wide_as_what_it_leaves() -> None:
+    """The four-pose fit trusts each pose to be exact and leaves tenths of m/s² and percents of
+    gain: the default takes it with wide priors and an uncalibrated phone's bounds, live and
+    in a replay alike; a six-face fit keeps the calibrated ones."""
+    from phonepose.core.bounds import BoundSettings
+    from phonepose.tracking import TrialSpec, TrialTracking
+
+    gain, bias = np.diag([1.02, 0.97, 1.0]), np.array([0.2, -0.1, 0.05])
+    default = trackers.default_name()
+    four = trackers.create(default, gain=gain, bias=bias, calibration_method="four-pose")
+    six = trackers.create(default, gain=gain, bias=bias, calibration_method="six-face")
+    assert isinstance(four, StrapdownTracker) and isinstance(six, StrapdownTracker)
+    assert four.settings.smoother == trackers.ESKF_FOUR_POSE
+    assert four.settings.bounds == BoundSettings()
+    assert six.settings.smoother == trackers.ESKF_SMOOTHER
+    assert six.settings.bounds == BoundSettings().calibrated()
+    np.testing.assert_array_equal(four.settings.gain, gain)  # the fit is still applied
+    spec = TrialSpec(
+        trial_id="t",
+        phone_id="p",
+        tracker_name=default,
+        gain=gain.tolist(),
+        bias=bias.tolist(),
+        calibration_method="four-pose",
+    )
+    live = TrialTracking(spec).tracker
+    assert isinstance(live, StrapdownTracker)
+    assert live.settings.smoother == four.settings.smoother
+    assert live.settings.bounds == four.settings.bounds

@@ -21,10 +21,11 @@ from phonepose.core.trackers.base import Tracker
 from phonepose.core.trackers.seed import SeedSettings, SeedTracker
 from phonepose.core.trackers.strapdown import StrapdownSettings, StrapdownTracker
 
-Factory = Callable[[Array, Array, float], Tracker]
+# (gain, bias, sample time, how the calibration was fitted: "four-pose", "six-face", … or "")
+Factory = Callable[[Array, Array, float, str], Tracker]
 
 
-def _seed(gain: Array, bias: Array, sample_time: float) -> Tracker:
+def _seed(gain: Array, bias: Array, sample_time: float, method: str) -> Tracker:
     return SeedTracker(SeedSettings(gain=gain, bias=bias))
 
 
@@ -32,19 +33,35 @@ def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
     # The smoother a tracker takes when no calibration was fitted (if it has one of its own).
     uncalibrated_smoother = options.pop("uncalibrated_smoother", None)
     assert uncalibrated_smoother is None or isinstance(uncalibrated_smoother, SmootherSettings)
+    # The one a four-pose fit takes: it trusts the phone to sit exactly on each face.
+    four_pose_smoother = options.pop("four_pose_smoother", None)
+    assert four_pose_smoother is None or isinstance(four_pose_smoother, SmootherSettings)
 
-    def factory(gain: Array, bias: Array, sample_time: float) -> Tracker:
+    def factory(gain: Array, bias: Array, sample_time: float, method: str) -> Tracker:
         settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
+        if four_pose_smoother is not None and method == "four-pose":
+            # Its residual is a phone's own error and more: priors and bounds as without one.
+            return StrapdownTracker(
+                _with_sample_time(replace(settings, smoother=four_pose_smoother), sample_time),
+                name=name,
+                version=version,
+            )
         calibrated = not (np.array_equal(gain, np.eye(3)) and not np.any(bias))
         if settings.bounds is not None and calibrated:
             settings = replace(settings, bounds=settings.bounds.calibrated())
         if uncalibrated_smoother is not None and not calibrated:
             settings = replace(settings, smoother=uncalibrated_smoother)
-        if sample_time != settings.vqf.sample_time:
-            settings = replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
-        return StrapdownTracker(settings, name=name, version=version)
+        return StrapdownTracker(
+            _with_sample_time(settings, sample_time), name=name, version=version
+        )
 
     return factory
+
+
+def _with_sample_time(settings: StrapdownSettings, sample_time: float) -> StrapdownSettings:
+    if sample_time == settings.vqf.sample_time:
+        return settings
+    return replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
 
 
 # Rests held by a hand sway more than a table's: wider than the defaults of ``core.rest``.
@@ -81,6 +98,18 @@ ESKF_SMOOTHER = SmootherSettings(
 # 0–99 of six families (no calibration): median move error 1.00 → 0.85 cm, p90 14.1 → 6.3 cm;
 # a rotation in place of a phone with a 0.5 m/s² bias came out 12 cm off, now held.
 ESKF_UNCALIBRATED = replace(ESKF_SMOOTHER, accelerometer_bias_sigma=0.3, tilt_sigma=0.035)
+# The thesis's four-pose fit takes each pose as exact: a phone on its edge leans, and what it
+# leaves is worse than the phone's own error (seeds 0–7 of the simulator: biases 0.1–0.97 m/s²
+# off, gains 1–10 %, where the phones' own are within 0.39 m/s² and 2 %). With the priors of
+# a calibrated phone its moves were 25 % within 1σ (seeds 0–99 of the accuracy moves); with
+# these (bias 0.4 m/s², gain 0.05, tilt 0.045 rad, and the bounds of an uncalibrated phone)
+# 67 / 93 %, and the semicircle 22.2 / 59.1 → 6.2 / 15.9 cm (0.3, 0.03, 0.035: 53 / 85 %).
+ESKF_FOUR_POSE = replace(
+    ESKF_UNCALIBRATED,
+    accelerometer_bias_sigma=0.4,
+    accelerometer_gain_sigma=0.05,
+    tilt_sigma=0.045,
+)
 
 # A foot's swing turns the sensor by 10 rad/s and shakes it by 40 m/s²: the gyro's scale and
 # the accelerometer's gain count there as they never do in a hand's move, and a stance's
@@ -122,6 +151,7 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             rest=HAND_RESTS,
             smoother=ESKF_SMOOTHER,
             uncalibrated_smoother=ESKF_UNCALIBRATED,
+            four_pose_smoother=ESKF_FOUR_POSE,
             bounds=BoundSettings(),
             end_rest=0.3,
             # Hand-held rests of half a second keep a window: 0.08 s trimmed at each end, not
@@ -195,12 +225,16 @@ def create(
     gain: Array | None = None,
     bias: Array | None = None,
     sample_time: float = NOMINAL_SAMPLE_TIME,
+    calibration_method: str | None = None,
 ) -> Tracker:
     """A new tracker; raises KeyError for an unknown name. ``sample_time`` (s) is the Ts its
-    orientation filter is built with (``core.orientation.sample_time_for``)."""
+    orientation filter is built with (``core.orientation.sample_time_for``);
+    ``calibration_method`` is how ``gain`` and ``bias`` were fitted (``"four-pose"``,
+    ``"six-face"``; None: not said, taken as a fit that holds)."""
     factory = _REGISTRY[name][1]
     return factory(
         np.eye(3) if gain is None else np.asarray(gain, dtype=np.float64),
         np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64),
         sample_time,
+        calibration_method or "",
     )
