@@ -214,3 +214,24 @@ def test_segments_carry_an_uncertainty() -> None:
     (segment,) = trajectory.segments
     sigma = np.sqrt(np.diag(segment.displacement_sigma))
     assert np.all(sigma > 0.001) and np.all(sigma < 0.05)
+
+
+def test_a_rest_the_hand_turns_widens_the_gyro_bias_sigma() -> None:
+    """The rests' mean rate is taken for the gyro's bias; a hand that turns the phone by a
+    few tenths of a degree in a rest makes that mean wrong by its net angle over the rests'
+    seconds, so the smoother's σ for it grows with the turning, not for a still phone."""
+    from phonepose.core.trackers.strapdown import rest_turning_sigma
+
+    t = np.arange(0.0, 4.0, 1 / 60)
+    rests = (slice(0, 60), slice(180, 240))  # two rests of a second
+    bias = np.array([0.01, -0.02, 0.005])
+    still = np.tile(bias, (t.shape[0], 1))
+    assert rest_turning_sigma(t, still, bias, rests, 0.003, 4.0) == pytest.approx(0.003)
+    # 0.3° at 0.7 Hz about x: ~2 mrad RMS of each second's angle once its line is taken out
+    amplitude, frequency = np.radians(0.3), 0.7
+    turning = still.copy()
+    turning[:, 0] += amplitude * 2 * np.pi * frequency * np.cos(2 * np.pi * frequency * t)
+    sigma = rest_turning_sigma(t, turning, bias, rests, 0.003, 4.0)
+    assert 0.004 < sigma < 0.03
+    doubled = rest_turning_sigma(t, turning, bias, rests, 0.003, 8.0)
+    assert doubled**2 - 0.003**2 == pytest.approx(4 * (sigma**2 - 0.003**2))

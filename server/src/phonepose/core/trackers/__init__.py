@@ -160,6 +160,11 @@ _REGISTRY: dict[str, tuple[str, Factory]] = {
             # A refused short rest the smoothed move crosses slower than this is a rest (seeds
             # 0–99: 0.05 lost two of the dropped family's pauses and an L-shape's; 0.1 none).
             split_speed=0.1,
+            # The rests' mean rate is the gyro bias, off by what the hand turned them: its σ
+            # grows with the rests' turning (seeds 0–39 with twice the sway: 60 / 87 → 62 / 90 %
+            # within 1σ / 2σ, median endpoint 4.9 → 4.5 cm; six families on seeds 0–399 move
+            # by less than a point, tremor up 0.7).
+            gyro_sway_factor=4.0,
             offline_tilt=True,
             gait=GaitSettings(),
             gait_edge_margin=0.1,

@@ -21,6 +21,7 @@ Frames: device frame in; world z up (the orientation's frame) out. SI units.
 from __future__ import annotations
 
 import bisect
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -144,6 +145,10 @@ class StrapdownSettings:
     # m/s; a refused candidate the move smoothed between its two rests crosses slower than
     # this is a rest after all (error-state smoother only; None: never).
     split_speed: float | None = None
+    # –, the gyro bias taken from the rests' mean rate is off by what the hand turned them:
+    # its prior σ in the smoother grows to this × the rests' detrended angle RMS / their
+    # seconds (0: the smoother's own fixed σ)
+    gyro_sway_factor: float = 0.0
     # The stored run's tilt from VQF's offline estimate at finish (the heading kept).
     offline_tilt: bool = False
     # What a hand can do between rests (``core.bounds``); None: integrate without a bound.
@@ -163,6 +168,38 @@ class StrapdownSettings:
     # 60–200 Hz): 1σ 60–79 % and 2σ 91–96 % per axis and rate.
     gait_sampling_error: tuple[float, float] = (1.3, 2.4)  # 1/s
     gait_stride_error: tuple[float, float] = (0.0, 0.002)  # –
+
+
+def rest_turning_sigma(
+    t: Array,
+    gyroscope: Array,
+    bias: Array,
+    rests: Sequence[slice],
+    floor: float,
+    factor: float,
+) -> float:
+    """The σ (rad/s) of a gyro bias taken as the rests' mean rate ``bias``.
+
+    A hand turns the phone a little in a rest (tenths of a degree at 0.2–1 Hz), and the net
+    angle it turned over the rests' seconds T is what their mean rate takes for a bias. Each
+    rest's angle (the rate less ``bias``, integrated) less its straight line leaves the
+    turning, of RMS θ (the largest axis): σ² = floor² + (factor · θ / T)²."""
+    wander, seconds = [], 0.0
+    for rest in rests:
+        times = t[rest]
+        if times.shape[0] < 3:
+            continue
+        rate = gyroscope[rest] - bias
+        steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(times)[:, None]
+        angle = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+        since = times - times[0]
+        slope, offset = np.polyfit(since, angle, 1)
+        wander.append(angle - np.outer(since, slope) - offset)
+        seconds += float(since[-1])
+    if not wander or seconds <= 0.0:
+        return floor
+    turning = float(np.max(np.sqrt(np.mean(np.concatenate(wander) ** 2, axis=0))))
+    return float(np.hypot(floor, factor * turning / seconds))
 
 
 def _peak_rate(t: Array, velocity: Array, window: float) -> float:
@@ -1101,6 +1138,16 @@ class StrapdownTracker(Tracker):
         start_orientation = level(held, self._calibrated[a:rest_stop].mean(axis=0))
         smoother = s.gait_smoother if stride and s.gait_smoother is not None else s.smoother
         settings = replace(smoother, rounding_step=self._rounding_step(span))
+        if s.gyro_sway_factor > 0.0 and not stride:
+            sigma = rest_turning_sigma(
+                self._t,
+                self._gyroscope,
+                bias,
+                (slice(rest_start, rest_stop), slice(next_start, e)),
+                settings.gyroscope_bias_sigma,
+                s.gyro_sway_factor,
+            )
+            settings = replace(settings, gyroscope_bias_sigma=sigma)
         move = smooth_move(
             self._t[span],
             self._gyroscope[span] - bias,
