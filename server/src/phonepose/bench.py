@@ -956,14 +956,17 @@ def _requirements(
     """Each target on the ``judged`` cases (the default tracker, six-face, on every seed
     judged), with its figure on the ``shown`` seeds beside it."""
 
-    def figures(cases: Sequence[Case], trajectory: str) -> dict[str, Any]:
-        group = [
+    def default_cases(cases: Sequence[Case], trajectory: str | None = None) -> list[Case]:
+        return [
             c
             for c in cases
-            if c.trajectory == trajectory
-            and c.tracker == default
+            if c.tracker == default
             and c.calibration == REQUIREMENT_CALIBRATION
+            and trajectory in (None, c.trajectory)
         ]
+
+    def figures(cases: Sequence[Case], trajectory: str) -> dict[str, Any]:
+        group = default_cases(cases, trajectory)
         return summarise(group) if group else {}
 
     trials = sorted({c.seed for c in judged})
@@ -981,12 +984,10 @@ def _requirements(
                 "pass": value is not None and value <= limit,
             }
         )
-    mine = [c for c in judged if c.tracker == default and c.calibration == REQUIREMENT_CALIBRATION]
+    mine = default_cases(judged)
     if mine:
         coverage = summarise(mine)["coverage"]
-        seen = summarise(
-            [c for c in shown if c.tracker == default and c.calibration == REQUIREMENT_CALIBRATION]
-        )["coverage"]
+        seen = summarise(default_cases(shown))["coverage"]
         one, two = coverage["within_1sigma"], coverage["within_2sigma"]
         low, high = COVERAGE_TARGET_1SIGMA
 

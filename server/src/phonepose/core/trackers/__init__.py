@@ -41,27 +41,17 @@ def _strapdown(name: str, version: str = "1", **options: object) -> Factory:
         settings = StrapdownSettings(gain=gain, bias=bias, **options)  # type: ignore[arg-type]
         if four_pose_smoother is not None and method == "four-pose":
             # Its residual is a phone's own error and more: priors and bounds as without one.
-            return StrapdownTracker(
-                _with_sample_time(replace(settings, smoother=four_pose_smoother), sample_time),
-                name=name,
-                version=version,
-            )
-        calibrated = not (np.array_equal(gain, np.eye(3)) and not np.any(bias))
-        if settings.bounds is not None and calibrated:
-            settings = replace(settings, bounds=settings.bounds.calibrated())
-        if uncalibrated_smoother is not None and not calibrated:
+            settings = replace(settings, smoother=four_pose_smoother)
+        elif not (np.array_equal(gain, np.eye(3)) and not np.any(bias)):  # a fit that holds
+            if settings.bounds is not None:
+                settings = replace(settings, bounds=settings.bounds.calibrated())
+        elif uncalibrated_smoother is not None:
             settings = replace(settings, smoother=uncalibrated_smoother)
-        return StrapdownTracker(
-            _with_sample_time(settings, sample_time), name=name, version=version
-        )
+        if sample_time != settings.vqf.sample_time:
+            settings = replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
+        return StrapdownTracker(settings, name=name, version=version)
 
     return factory
-
-
-def _with_sample_time(settings: StrapdownSettings, sample_time: float) -> StrapdownSettings:
-    if sample_time == settings.vqf.sample_time:
-        return settings
-    return replace(settings, vqf=replace(settings.vqf, sample_time=sample_time))
 
 
 # Rests held by a hand sway more than a table's: wider than the defaults of ``core.rest``.
