@@ -1125,10 +1125,8 @@ class StrapdownTracker(Tracker):
         until = self._t[next_start] + s.end_window
         e = max(next_start + 1, min(next_stop, int(np.searchsorted(self._t, until, side="left"))))
         # The gyro bias: the mean rate over both rests (hand sway averages out with time).
-        at_rest = np.concatenate(
-            [self._gyroscope[rest_start:rest_stop], self._gyroscope[next_start:e]]
-        )
-        bias = at_rest.mean(axis=0)
+        rests = (slice(rest_start, rest_stop), slice(next_start, e))
+        bias = np.concatenate([self._gyroscope[rest] for rest in rests]).mean(axis=0)
         if stride:
             # A stance's fraction of a second, the foot rolling, measures no bias: the running
             # filter's estimate at the rest before.
@@ -1143,7 +1141,7 @@ class StrapdownTracker(Tracker):
                 self._t,
                 self._gyroscope,
                 bias,
-                (slice(rest_start, rest_stop), slice(next_start, e)),
+                rests,
                 settings.gyroscope_bias_sigma,
                 s.gyro_sway_factor,
             )
